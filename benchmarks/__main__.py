@@ -1,0 +1,51 @@
+"""python -m benchmarks [--smoke] [--device D] [--only GROUP] [--json FILE]"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import pkgutil
+import sys
+
+
+def load_all() -> None:
+    import benchmarks
+
+    for info in sorted(pkgutil.iter_modules(benchmarks.__path__), key=lambda i: i.name):
+        if info.name.startswith("bench_") or info.name == "peaks":
+            importlib.import_module(f"benchmarks.{info.name}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    import warp as wp
+
+    wp.config.log_level = wp.LOG_WARNING
+    from .runner import dump, run, table
+
+    ap = argparse.ArgumentParser(prog="kinema bench", description=__doc__)
+    ap.add_argument("--smoke", action="store_true", help="tiny sizes; check rows, not speed")
+    ap.add_argument("--device", default="auto")
+    ap.add_argument("--only", help="fnmatch pattern of benchmark groups")
+    ap.add_argument("--json", help="write the rows to this JSON file")
+    args = ap.parse_args(argv)
+    wp.init()
+    device = args.device
+    if device == "auto":
+        device = "cuda:0" if wp.is_cuda_available() else "cpu"
+    load_all()
+    rows = run(device=device, smoke=args.smoke, only=args.only,
+               log=lambda m: print(m, file=sys.stderr, flush=True))
+    print(table(rows))
+    if args.json:
+        dump(rows, args.json, device=device)
+    bad = [r for r in rows if not r.finite_positive()]
+    if bad:
+        print(f"{len(bad)} rows without a finite positive figure:", file=sys.stderr)
+        for r in bad:
+            print(f"  [{r.group}] {r.name}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,233 @@
+"""The ``kinema`` command line.
+
+Exit codes: 0 ok; 2 bad input; 3 the simulation diverged (outputs up to the last good frame
+are valid); 130 interrupted (outputs valid); 1 internal error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import traceback
+from pathlib import Path
+
+EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT, EXIT_DIVERGED, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+DEFAULT_SCENE = "demo"
+
+
+def _resolution(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WxH such as 640x360, got '{text}'") from None
+    if not (1 <= w <= 16384 and 1 <= h <= 16384):
+        raise argparse.ArgumentTypeError("width and height must be in 1..16384")
+    return w, h
+
+
+def _run_args(p: argparse.ArgumentParser, *, scene: bool) -> None:
+    if scene:
+        p.add_argument("scene", help="scene file or the name of a shipped scene")
+    p.add_argument("--frames", type=int, help="frames to simulate after frame 0")
+    p.add_argument("--start", type=int, default=0, help="first frame to write")
+    p.add_argument("--out", type=Path, help="output folder (default out/<scene>)")
+    p.add_argument("--device", default="auto", help="auto | cpu | cuda | cuda:N")
+    p.add_argument("--renderer", choices=["software", "gl", "none"])
+    p.add_argument("--resolution", type=_resolution, help="WxH")
+    p.add_argument("--fps", type=float)
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a scene key, e.g. --set sim.substeps=16 (repeatable)")
+    p.add_argument("--no-usd", action="store_true", help="skip the USD file")
+    p.add_argument("--usd-format", choices=["usdc", "usda"])
+    p.add_argument("--no-png", action="store_true", help="skip frames/*.png")
+    p.add_argument("--video", choices=["mp4", "gif", "none"])
+    p.add_argument("--seed", type=int)
+    p.add_argument("--stats-csv", action="store_true", help="write per-frame diagnostics")
+    p.add_argument("--checkpoint-every", type=int, default=0, metavar="K")
+    p.add_argument("--resume", action="store_true", help="continue from the last checkpoint in --out")
+    p.add_argument("--quiet", action="store_true")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    import sim
+
+    ap = argparse.ArgumentParser(prog="kinema", description="GPU particle and animation "
+                                 "simulator with a rendering frontend, on NVIDIA Warp")
+    ap.add_argument("--version", action="version", version=f"kinema {sim.__version__}")
+    sub = ap.add_subparsers(dest="command", required=True)
+    _run_args(sub.add_parser("run", help="simulate a scene and write frames, video, USD"),
+              scene=True)
+    _run_args(sub.add_parser("demo", help="run the default shot into out/demo"), scene=False)
+    sub.add_parser("scenes", help="list the shipped scenes")
+    v = sub.add_parser("validate", help="check scene files without running them")
+    v.add_argument("scenes", nargs="+")
+    v.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    sub.add_parser("info", help="Warp devices, package versions, whether GL and CUDA work")
+    b = sub.add_parser("bench", help="run the benchmark suite")
+    b.add_argument("bench_args", nargs=argparse.REMAINDER)
+    sub.add_parser("schema", help="print the reference of every scene key (Markdown)")
+    return ap
+
+
+def _print_summary(summary, out: Path) -> None:
+    rate = summary.frames / summary.wall_time if summary.wall_time > 0 else float("inf")
+    print(f"{summary.frames} frames, {summary.simulated_time:.3f} s simulated, "
+          f"{summary.wall_time:.2f} s wall ({rate:.1f} frames/s)")
+    print(f"wrote to {out}:")
+    for f in summary.files:
+        print(f"  {f}")
+
+
+def cmd_run(args, scene: str) -> int:
+    import render
+    from render.runner import RunOptions, run_shot
+
+    shot = render.load(scene, overrides=args.overrides, device=args.device, frames=args.frames,
+                       seed=args.seed, fps=args.fps)
+    out = args.out or Path("out") / shot.name
+    opts = RunOptions(out_dir=out, renderer=args.renderer, resolution=args.resolution,
+                      png=False if args.no_png else None, video=args.video,
+                      usd=False if args.no_usd else None, usd_format=args.usd_format,
+                      stats_csv=args.stats_csv, checkpoint_every=args.checkpoint_every,
+                      resume=args.resume, start=args.start, quiet=args.quiet,
+                      command_line=sys.argv[:])
+    if not args.quiet:
+        print(f"kinema: {shot.name} on {shot.model.device} "
+              f"({shot.model.particle_count} particles, {shot.frames} frames)")
+    summary = run_shot(shot, opts)
+    if summary.exit_code:
+        print(f"kinema: {summary.message}", file=sys.stderr)
+    if not args.quiet:
+        _print_summary(summary, out)
+        if shot.simulator.frame and args.stats_csv:
+            d = shot.simulator.diagnostics()
+            print(f"energy {d['energy']:.6g} J, momentum ({d['momentum_x']:.4g}, "
+                  f"{d['momentum_y']:.4g}, {d['momentum_z']:.4g}) kg m/s")
+    return summary.exit_code
+
+
+def cmd_scenes() -> int:
+    from render.scene import parse_scene, shipped_scenes
+
+    for name, path in shipped_scenes().items():
+        try:
+            desc = parse_scene(path).description.strip().splitlines()[0]
+        except IndexError:
+            desc = ""
+        except Exception as exc:  # a broken shipped scene still gets listed
+            desc = f"(invalid: {exc})"
+        print(f"{name:24s} {desc}")
+    return 0
+
+
+def cmd_validate(args) -> int:
+    from render.scene import SceneError, load
+
+    bad = 0
+    for s in args.scenes:
+        try:
+            shot = load(s, overrides=args.overrides, device="cpu", frames=0)
+            print(f"ok  {shot.path}  ({shot.model.particle_count} particles)")
+        except SceneError as exc:
+            print(f"bad {exc}", file=sys.stderr)
+            bad += 1
+    return EXIT_BAD_INPUT if bad else EXIT_OK
+
+
+def cmd_info() -> int:
+    import numpy as np
+    import warp as wp
+
+    import sim
+
+    sim.init()
+    print(f"kinema {sim.__version__}")
+    print(f"python {sys.version.split()[0]}, warp {wp.config.version}, numpy {np.__version__}")
+    for d in wp.get_devices():
+        print(f"device {d.alias}: {d.name}")
+    print(f"cuda: {'yes' if wp.is_cuda_available() else 'no'}")
+    for mod, name in (("pxr", "usd-core"), ("moderngl", "moderngl"), ("pyvista", "pyvista"),
+                      ("imageio", "imageio")):
+        try:
+            m = __import__(mod)
+            ver = getattr(m, "__version__", None)
+            if mod == "pxr":
+                from pxr import Usd
+
+                ver = ".".join(map(str, Usd.GetVersion()))
+            print(f"{name}: {ver}")
+        except ImportError:
+            print(f"{name}: not installed")
+    try:
+        import moderngl
+
+        ctx = moderngl.create_standalone_context(backend="egl")
+        print(f"gl: {ctx.info['GL_RENDERER']} (OpenGL {ctx.version_code})")
+        ctx.release()
+    except Exception as exc:
+        print(f"gl: not available ({exc})")
+    return 0
+
+
+def cmd_schema() -> int:
+    from render.scene import discover_schemas
+    from sim.schema import sections
+
+    discover_schemas()
+    print("# Scene file reference\n\nEvery scene file starts with `version = 1`.\n")
+    for key, spec in sorted(sections().items()):
+        head = f"[[{key}]]" if spec.many else f"[{key}]"
+        print(f"## `{head}`\n\n{spec.doc}\n\n| key | type | default | description |\n|---|---|---|---|")
+        for fname, f in spec.model.model_fields.items():
+            typ = getattr(f.annotation, "__name__", str(f.annotation)).replace("|", "\\|")
+            default = "required" if f.is_required() else repr(f.default)
+            print(f"| `{fname}` | {typ} | {default} | {f.description or ''} |")
+        print()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    import warp as wp
+
+    wp.config.log_level = wp.LOG_WARNING
+    from render.scene import SceneError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        if args.command == "run":
+            return cmd_run(args, args.scene)
+        if args.command == "demo":
+            if args.out is None:
+                args.out = Path("out") / "demo"
+            return cmd_run(args, DEFAULT_SCENE)
+        if args.command == "scenes":
+            return cmd_scenes()
+        if args.command == "validate":
+            return cmd_validate(args)
+        if args.command == "info":
+            return cmd_info()
+        if args.command == "schema":
+            return cmd_schema()
+        if args.command == "bench":
+            from benchmarks.__main__ import main as bench_main
+
+            return bench_main(args.bench_args)
+        parser.error(f"unknown command {args.command}")
+        return EXIT_BAD_INPUT
+    except SceneError as exc:
+        print(f"kinema: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except (FileNotFoundError, RuntimeError) as exc:
+        print(f"kinema: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT if isinstance(exc, FileNotFoundError) else EXIT_INTERNAL
+    except KeyboardInterrupt:
+        print("kinema: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except Exception:
+        traceback.print_exc()
+        return EXIT_INTERNAL
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,260 @@
+"""Frame v1: the one hand-off from the engine to every frontend.
+
+A :class:`Frame` holds the time, the camera, the lights, the materials and a list of
+drawables as device arrays that alias the engine's State where they can, so building a
+Frame copies nothing. The software rasterizer, the moderngl renderer, the PyVista preview
+and the USD writer all draw the same Frame, so their results can be compared.
+
+Conventions: right-handed, Y up, SI units, radians; colors are linear RGB floats.
+Matrices are row-major 4x4 NumPy float32 arrays acting on column vectors (p' = M p).
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+import numpy as np
+import warp as wp
+
+
+class LightKind(enum.IntEnum):
+    AMBIENT = 0
+    POINT = 1  # homogeneous w = 1
+    DIRECTIONAL = 2  # homogeneous w = 0
+    SPOT = 3
+
+
+class Shading(enum.IntEnum):
+    FLAT = 0  # one shade per polygon
+    GOURAUD = 1  # lit per vertex, colors interpolated
+    PHONG = 2  # normals interpolated, lit per fragment
+    UNLIT = 3  # base color + emission only
+
+
+class Reflection(enum.IntEnum):
+    PHONG = 0  # (r . v)^beta
+    BLINN_PHONG = 1  # (n . h)^beta
+
+
+@dataclass
+class Camera:
+    """A pinhole or orthographic camera.
+
+    Attributes:
+        eye, target, up: Look-at frame [m].
+        fov_y: Vertical field of view [rad] (perspective).
+        near, far: Clip distances [m] (> 0).
+        projection: "perspective" or "orthographic".
+        ortho_height: Height of the view volume [m] (orthographic).
+    """
+
+    eye: tuple[float, float, float] = (0.0, 1.5, 5.0)
+    target: tuple[float, float, float] = (0.0, 0.5, 0.0)
+    up: tuple[float, float, float] = (0.0, 1.0, 0.0)
+    fov_y: float = np.deg2rad(45.0)
+    near: float = 0.05
+    far: float = 200.0
+    projection: str = "perspective"
+    ortho_height: float = 4.0
+
+
+@dataclass
+class Light:
+    """One light source (the lecture notes' model).
+
+    Attributes:
+        kind: :class:`LightKind`.
+        position: Point / spot position [m].
+        direction: Direction the light travels (directional, spot), unit vector.
+        ambient, diffuse, specular: Per-light RGB intensities (La, Ld, Ls).
+        attenuation: (a, b, c) of 1 / (a + b d + c d^2); point and spot lights.
+        spot_cutoff: Half-angle of the spot cone [rad].
+        spot_exponent: alpha of the cos^alpha falloff inside the cone.
+    """
+
+    kind: LightKind = LightKind.POINT
+    position: tuple[float, float, float] = (2.0, 4.0, 3.0)
+    direction: tuple[float, float, float] = (0.0, -1.0, 0.0)
+    ambient: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    diffuse: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    specular: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    attenuation: tuple[float, float, float] = (1.0, 0.0, 0.0)
+    spot_cutoff: float = np.deg2rad(30.0)
+    spot_exponent: float = 8.0
+    name: str = "light"
+
+
+@dataclass
+class Material:
+    """Surface description shared by every frontend.
+
+    Attributes:
+        ka, kd, ks: Ambient, diffuse and specular reflectance (RGB).
+        shininess: Specular exponent beta.
+        emission: Emitted RGB (added unlit).
+        alpha: Opacity in [0, 1] (1 = opaque).
+        shading: :class:`Shading`; reflection: :class:`Reflection`.
+        cull_backfaces: Drop triangles facing away from the camera.
+        blend: None (opaque) or a (src_factor, dst_factor) pair of factor names
+            ("SRC_ALPHA", "ONE_MINUS_SRC_ALPHA", "ONE", ...); blend_equation "add", ...
+        textures: Map slot name ("diffuse", "height", "normal", "environment") to a
+            texture description owned by the texture module (issue: mapping).
+        params: Further per-material parameters of later features (reflectivity, wrap...).
+    """
+
+    name: str = "default"
+    ka: tuple[float, float, float] = (0.1, 0.1, 0.1)
+    kd: tuple[float, float, float] = (0.8, 0.8, 0.8)
+    ks: tuple[float, float, float] = (0.3, 0.3, 0.3)
+    shininess: float = 32.0
+    emission: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    alpha: float = 1.0
+    shading: Shading = Shading.PHONG
+    reflection: Reflection = Reflection.BLINN_PHONG
+    cull_backfaces: bool = True
+    blend: tuple[str, str] | None = None
+    blend_equation: str = "add"
+    textures: dict[str, object] = field(default_factory=dict)
+    params: dict[str, object] = field(default_factory=dict)
+
+
+@dataclass
+class MeshDrawable:
+    """A triangle mesh.
+
+    Attributes:
+        points: Vertex positions [m] in model space, ``wp.array(vec3)``.
+        indices: Triangle vertex indices, ``wp.array(int32)`` of length 3 * triangles.
+        normals: Vertex normals (``wp.array(vec3)``) or None (the rasterizer computes them
+            with the engine's normals module).
+        uvs: Texture coordinates ``wp.array(vec2)`` or None.
+        tangents: Tangents ``wp.array(vec3)`` or None (bump mapping).
+        colors: Per-vertex RGB ``wp.array(vec3)`` or None (material color only).
+        world: 4x4 model-to-world matrix (NumPy float32).
+        instances: ``wp.array(mat44)`` of per-instance world matrices (times ``world``) or
+            None for a single instance.
+        material: Material name.
+        node: Name of the scene-graph node this mesh belongs to (USD hierarchy), or None.
+        deforming: True when points change every frame (cloth); USD time-samples them.
+    """
+
+    name: str
+    points: wp.array
+    indices: wp.array
+    normals: wp.array | None = None
+    uvs: wp.array | None = None
+    tangents: wp.array | None = None
+    colors: wp.array | None = None
+    world: np.ndarray = field(default_factory=lambda: np.eye(4, dtype=np.float32))
+    instances: wp.array | None = None
+    material: str = "default"
+    node: str | None = None
+    deforming: bool = False
+
+
+@dataclass
+class PointSetDrawable:
+    """Particles drawn as lit sphere impostors or sprites.
+
+    Attributes:
+        positions: [m] ``wp.array(vec3)`` (aliases State.particle_x).
+        radii: [m] ``wp.array(float32)``.
+        colors: Linear RGB ``wp.array(vec3)``.
+        opacity: ``wp.array(float32)`` in [0, 1] or None (opaque).
+        alive: ``wp.array(int32)`` mask or None (all live).
+        ids: Stable particle ids ``wp.array(int32)`` or None (slot index is the id).
+        velocities: [m/s] ``wp.array(vec3)`` or None.
+        attributes: Extra per-point arrays by name (``age``, ``charge``...).
+        material: Material name.
+        start, count: The slice of the arrays this set covers.
+    """
+
+    name: str
+    positions: wp.array
+    radii: wp.array
+    colors: wp.array
+    opacity: wp.array | None = None
+    alive: wp.array | None = None
+    ids: wp.array | None = None
+    velocities: wp.array | None = None
+    attributes: dict[str, wp.array] = field(default_factory=dict)
+    material: str = "particles"
+    start: int = 0
+    count: int | None = None
+
+    @property
+    def size(self) -> int:
+        return self.positions.shape[0] if self.count is None else self.count
+
+
+@dataclass
+class LineSetDrawable:
+    """Line segments: ``indices`` pairs into ``points`` (``wp.array(int32)``, 2 per line)."""
+
+    name: str
+    points: wp.array
+    indices: wp.array
+    colors: wp.array | None = None
+    color: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    width: float = 1.0  # pixels
+    world: np.ndarray = field(default_factory=lambda: np.eye(4, dtype=np.float32))
+
+
+@dataclass
+class SceneGraphRef:
+    """The scene graph of the shot, so exporters keep hierarchy and instancing.
+
+    Attributes:
+        names: ASCII node names (unique among siblings).
+        parents: Parent index per node (-1 for roots), parents before children.
+        translate: (N, 3) local translations [m].
+        orient: (N, 4) local rotations as unit quaternions (x, y, z, w).
+        scale: (N, 3) local scales.
+        prototype: Prototype index per node (-1: no geometry) into ``prototypes``.
+        prototypes: Prototype meshes in their local space (symbol table).
+        world: (N, 4, 4) world matrices, or None if the frontend must compute them.
+        animated: Per-node flag: local T.R.S changes over time.
+    """
+
+    names: list[str]
+    parents: np.ndarray
+    translate: np.ndarray
+    orient: np.ndarray
+    scale: np.ndarray
+    prototype: np.ndarray
+    prototypes: list[MeshDrawable] = field(default_factory=list)
+    world: np.ndarray | None = None
+    animated: np.ndarray | None = None
+
+
+@dataclass
+class Frame:
+    """Everything a frontend needs to draw one frame.
+
+    Attributes:
+        index: Frame index (0 = initial state; USD time code = index).
+        time: Simulated time [s].
+        camera, lights, materials: The look of the shot.
+        meshes, points, lines: Drawables.
+        graph: Scene graph reference or None.
+        background: Linear RGB clear color.
+        device: The Warp device the arrays live on.
+    """
+
+    index: int
+    time: float
+    camera: Camera
+    lights: list[Light]
+    materials: dict[str, Material]
+    meshes: list[MeshDrawable] = field(default_factory=list)
+    points: list[PointSetDrawable] = field(default_factory=list)
+    lines: list[LineSetDrawable] = field(default_factory=list)
+    graph: SceneGraphRef | None = None
+    background: tuple[float, float, float] = (0.02, 0.02, 0.03)
+    device: object = None
+
+    def material(self, name: str | None) -> Material:
+        if name is not None and name in self.materials:
+            return self.materials[name]
+        return self.materials.get("default", Material())

@@ -1,0 +1,132 @@
+"""Lighting as Warp functions: Phong and Blinn-Phong with ambient, point, directional and
+spot lights, distance attenuation 1/(a + b d + c d^2) and emission (the lecture notes' model).
+
+All vectors are in world space. ``n`` is the unit surface normal, ``v`` the unit vector
+from the surface to the eye.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from ..frame import Light, LightKind, Material, Reflection
+
+LIGHT_AMBIENT = wp.constant(int(LightKind.AMBIENT))
+LIGHT_POINT = wp.constant(int(LightKind.POINT))
+LIGHT_DIRECTIONAL = wp.constant(int(LightKind.DIRECTIONAL))
+LIGHT_SPOT = wp.constant(int(LightKind.SPOT))
+
+
+@wp.struct
+class Lights:
+    count: int
+    kind: wp.array[wp.int32]
+    position: wp.array[wp.vec3]
+    direction: wp.array[wp.vec3]  # unit, the way the light travels
+    ambient: wp.array[wp.vec3]
+    diffuse: wp.array[wp.vec3]
+    specular: wp.array[wp.vec3]
+    attenuation: wp.array[wp.vec3]  # (a, b, c)
+    cos_cutoff: wp.array[float]
+    exponent: wp.array[float]
+
+
+@wp.struct
+class SurfaceMaterial:
+    ka: wp.vec3
+    kd: wp.vec3
+    ks: wp.vec3
+    shininess: float
+    emission: wp.vec3
+    alpha: float
+    blinn: int  # 1 = Blinn-Phong (n.h)^beta, 0 = Phong (r.v)^beta
+
+
+@wp.func
+def light_contribution(
+    lights: Lights, k: int, p: wp.vec3, n: wp.vec3, v: wp.vec3, kd: wp.vec3,
+    m: SurfaceMaterial,
+):
+    """RGB reflected toward the eye from light k (ambient term included)."""
+    kind = lights.kind[k]
+    amb = wp.cw_mul(m.ka, lights.ambient[k])
+    if kind == LIGHT_AMBIENT:
+        return amb
+    l = -lights.direction[k]
+    att = float(1.0)
+    spot = float(1.0)
+    if kind != LIGHT_DIRECTIONAL:
+        d_vec = lights.position[k] - p
+        d = wp.length(d_vec)
+        l = d_vec / wp.max(d, 1.0e-12)
+        abc = lights.attenuation[k]
+        att = 1.0 / wp.max(abc[0] + abc[1] * d + abc[2] * d * d, 1.0e-12)
+        if kind == LIGHT_SPOT:
+            c = wp.dot(-l, lights.direction[k])
+            if c < lights.cos_cutoff[k]:
+                spot = 0.0
+            else:
+                spot = wp.pow(c, lights.exponent[k])
+    ndl = wp.dot(n, l)
+    diff = wp.cw_mul(kd, lights.diffuse[k]) * wp.max(ndl, 0.0)
+    spec_f = float(0.0)
+    if ndl > 0.0:
+        if m.blinn != 0:
+            h = wp.normalize(l + v)
+            spec_f = wp.pow(wp.max(wp.dot(n, h), 0.0), m.shininess)
+        else:
+            r = n * (2.0 * ndl) - l
+            spec_f = wp.pow(wp.max(wp.dot(r, v), 0.0), m.shininess)
+    spec = wp.cw_mul(m.ks, lights.specular[k]) * spec_f
+    return amb + (diff + spec) * (att * spot)
+
+
+@wp.func
+def shade(lights: Lights, p: wp.vec3, n: wp.vec3, v: wp.vec3, kd: wp.vec3, m: SurfaceMaterial):
+    """Emission plus the sum over all lights of ambient + attenuated (diffuse + specular).
+
+    ``kd`` overrides the material's diffuse color (per-particle or textured color)."""
+    c = m.emission
+    for k in range(lights.count):
+        c = c + light_contribution(lights, k, p, n, v, kd, m)
+    return c
+
+
+def make_lights(lights: list[Light], device) -> Lights:
+    """Pack frame lights into the struct the kernels read."""
+    L = Lights()
+    n = len(lights)
+    L.count = n
+
+    def arr(vals, dtype, shape):
+        return wp.array(np.asarray(vals, np.float32).reshape(shape), dtype=dtype, device=device)
+
+    L.kind = wp.array(np.array([int(li.kind) for li in lights], np.int32), dtype=wp.int32,
+                      device=device)
+    L.position = arr([li.position for li in lights], wp.vec3, (-1, 3))
+    dirs = []
+    for li in lights:
+        d = np.asarray(li.direction, np.float64)
+        nd = np.linalg.norm(d)
+        dirs.append(d / nd if nd > 0 else np.array([0.0, -1.0, 0.0]))
+    L.direction = arr(dirs, wp.vec3, (-1, 3))
+    L.ambient = arr([li.ambient for li in lights], wp.vec3, (-1, 3))
+    L.diffuse = arr([li.diffuse for li in lights], wp.vec3, (-1, 3))
+    L.specular = arr([li.specular for li in lights], wp.vec3, (-1, 3))
+    L.attenuation = arr([li.attenuation for li in lights], wp.vec3, (-1, 3))
+    L.cos_cutoff = arr([np.cos(li.spot_cutoff) for li in lights], wp.float32, (n,))
+    L.exponent = arr([li.spot_exponent for li in lights], wp.float32, (n,))
+    return L
+
+
+def make_material(m: Material) -> SurfaceMaterial:
+    s = SurfaceMaterial()
+    s.ka = wp.vec3(*m.ka)
+    s.kd = wp.vec3(*m.kd)
+    s.ks = wp.vec3(*m.ks)
+    s.shininess = float(m.shininess)
+    s.emission = wp.vec3(*m.emission)
+    s.alpha = float(m.alpha)
+    s.blinn = 1 if m.reflection == Reflection.BLINN_PHONG else 0
+    return s

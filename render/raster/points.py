@@ -1,0 +1,194 @@
+"""Particles as lit sphere impostors with a z-buffer.
+
+Two passes, deterministic on every device:
+
+1. ``splat_points`` (one thread per particle): for each pixel of the particle's screen
+   bounding box, intersect the pixel's ray with the sphere; where it hits in front of the
+   depth buffer, ``atomic_min`` a 64-bit key (depth bits << 32 | particle id). Ties between
+   equal depths go to the lower id, so the winner never depends on thread order.
+2. ``shade_points`` (one thread per pixel): decode the winner, recompute the exact hit point
+   and normal (the gradient of |p - c|^2 - r^2, i.e. (p - c) / r), light it, write color and
+   depth.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from ._shading import Lights, SurfaceMaterial, shade
+from .framebuffer import KEY_CLEAR, Framebuffer
+
+
+# depth in [0, 1] quantized to 30 bits: finer than float32's resolution near the far plane
+DEPTH_KEY_SCALE = wp.constant(1073741824.0)
+
+
+@wp.func
+def pixel_ray(px: float, py: float, width: float, height: float, inv_vp: wp.mat44):
+    """World-space ray (origin on the near plane, unit direction) through window (px, py)."""
+    nx = 2.0 * px / width - 1.0
+    ny = 1.0 - 2.0 * py / height
+    a = inv_vp * wp.vec4(nx, ny, -1.0, 1.0)
+    b = inv_vp * wp.vec4(nx, ny, 1.0, 1.0)
+    pa = wp.vec3(a[0], a[1], a[2]) / a[3]
+    pb = wp.vec3(b[0], b[1], b[2]) / b[3]
+    return pa, wp.normalize(pb - pa)
+
+
+@wp.func
+def ray_sphere(o: wp.vec3, d: wp.vec3, c: wp.vec3, r: float):
+    """Nearest t >= 0 with |o + t d - c| = r, or -1."""
+    oc = o - c
+    b = wp.dot(oc, d)
+    q = wp.dot(oc, oc) - r * r
+    disc = b * b - q
+    if disc < 0.0:
+        return -1.0
+    s = wp.sqrt(disc)
+    t = -b - s
+    if t < 0.0:
+        t = -b + s
+    if t < 0.0:
+        return -1.0
+    return t
+
+
+@wp.func
+def window_depth(p: wp.vec3, vp: wp.mat44):
+    clip = vp * wp.vec4(p[0], p[1], p[2], 1.0)
+    return 0.5 * clip[2] / clip[3] + 0.5
+
+
+@wp.kernel
+def splat_points(
+    # Points:
+    positions: wp.array[wp.vec3],
+    radii: wp.array[float],
+    alive: wp.array[wp.int32],
+    use_alive: int,
+    start: int,
+    # Camera:
+    vp: wp.mat44,
+    inv_vp: wp.mat44,
+    radius_scale: float,  # pixels per metre at unit clip w (P[1,1] * H / 2)
+    ortho: int,
+    width: int,
+    height: int,
+    max_radius_px: float,
+    # Buffers:
+    depth: wp.array2d[float],
+    key: wp.array2d[wp.int64],
+):
+    i = wp.tid()
+    pid = start + i
+    if use_alive != 0:
+        if alive[pid] == 0:
+            return
+    c = positions[pid]
+    r = radii[pid]
+    clip = vp * wp.vec4(c[0], c[1], c[2], 1.0)
+    w = clip[3]
+    if w <= 0.0:
+        return
+    cx = (clip[0] / w * 0.5 + 0.5) * float(width)
+    cy = (0.5 - clip[1] / w * 0.5) * float(height)
+    rpx = r * radius_scale
+    if ortho == 0:
+        rpx = rpx / w
+    rpx = wp.min(rpx * 1.25 + 1.0, max_radius_px)
+    x0 = wp.max(int(wp.floor(cx - rpx)), 0)
+    x1 = wp.min(int(wp.ceil(cx + rpx)), width - 1)
+    y0 = wp.max(int(wp.floor(cy - rpx)), 0)
+    y1 = wp.min(int(wp.ceil(cy + rpx)), height - 1)
+    for y in range(y0, y1 + 1):
+        for x in range(x0, x1 + 1):
+            o, d = pixel_ray(float(x) + 0.5, float(y) + 0.5, float(width), float(height), inv_vp)
+            t = ray_sphere(o, d, c, r)
+            if t >= 0.0:
+                z = window_depth(o + d * t, vp)
+                if z >= 0.0 and z < depth[y, x]:
+                    k = (wp.int64(z * DEPTH_KEY_SCALE) << wp.int64(32)) | wp.int64(pid)
+                    wp.atomic_min(key, y, x, k)
+
+
+@wp.kernel
+def shade_points(
+    positions: wp.array[wp.vec3],
+    radii: wp.array[float],
+    colors: wp.array[wp.vec3],
+    inv_vp: wp.mat44,
+    vp: wp.mat44,
+    eye: wp.vec3,
+    ortho: int,
+    view_dir: wp.vec3,
+    lights: Lights,
+    material: SurfaceMaterial,
+    width: int,
+    height: int,
+    key: wp.array2d[wp.int64],
+    color: wp.array2d[wp.vec4],
+    depth: wp.array2d[float],
+):
+    y, x = wp.tid()
+    k = key[y, x]
+    if k == KEY_CLEAR:
+        return
+    pid = int(k & wp.int64(0xFFFFFFFF))
+    c = positions[pid]
+    r = radii[pid]
+    o, d = pixel_ray(float(x) + 0.5, float(y) + 0.5, float(width), float(height), inv_vp)
+    t = ray_sphere(o, d, c, r)
+    if t < 0.0:
+        t = wp.dot(c - o, d)  # grazing hit lost to rounding: use the closest approach
+    p = o + d * t
+    n = wp.normalize(p - c)
+    v = wp.normalize(eye - p)
+    if ortho != 0:
+        v = -view_dir
+    rgb = shade(lights, p, n, v, colors[pid], material)
+    color[y, x] = wp.vec4(rgb[0], rgb[1], rgb[2], 1.0)
+    depth[y, x] = window_depth(p, vp)
+
+
+def draw_points(
+    fb: Framebuffer,
+    positions: wp.array,
+    radii: wp.array,
+    colors: wp.array,
+    alive: wp.array | None,
+    *,
+    start: int,
+    count: int,
+    view: np.ndarray,
+    proj: np.ndarray,
+    eye,
+    ortho: bool,
+    lights: Lights,
+    material: SurfaceMaterial,
+) -> None:
+    """Splat, then shade, ``count`` particles from ``start`` into ``fb`` (depth-tested)."""
+    if count <= 0:
+        return
+    w, h = fb.sample_width, fb.sample_height
+    vp = (proj @ view).astype(np.float32)
+    inv_vp = np.linalg.inv(proj @ view).astype(np.float32)
+    dev = fb.device
+    fb.key.fill_(KEY_CLEAR)
+    use_alive = 0 if alive is None else 1
+    alive_arr = alive if alive is not None else wp.zeros(1, dtype=wp.int32, device=dev)
+    scale = float(proj[1, 1] * 0.5 * h)
+    wp.launch(
+        splat_points, dim=count,
+        inputs=[positions, radii, alive_arr, use_alive, int(start), wp.mat44(vp), wp.mat44(inv_vp),
+                scale, 1 if ortho else 0, w, h, float(max(w, h))],
+        outputs=[fb.depth, fb.key], device=dev,
+    )
+    view_dir = -np.asarray(view[2, :3], np.float32)
+    wp.launch(
+        shade_points, dim=(h, w),
+        inputs=[positions, radii, colors, wp.mat44(inv_vp), wp.mat44(vp),
+                wp.vec3(*np.asarray(eye, np.float32)), 1 if ortho else 0, wp.vec3(*view_dir),
+                lights, material, w, h, fb.key],
+        outputs=[fb.color, fb.depth], device=dev,
+    )

@@ -1,0 +1,65 @@
+"""The software rasterizer: draws a :class:`render.Frame` into a :class:`Framebuffer`.
+
+Stage order per frame: clear -> opaque meshes -> lines -> points -> (blended drawables)
+-> resolve (SSAA box filter, sRGB). Everything stays on the frame's device; the host sees
+pixels only when :meth:`Rasterizer.render` copies the resolved image back.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from ..camera import camera_matrices
+from ..frame import Frame
+from ._shading import make_lights, make_material
+from .framebuffer import Framebuffer
+from .points import draw_points
+
+
+class Rasterizer:
+    """Software renderer of Frames.
+
+    Args:
+        width, height: Output image size [px].
+        samples: Supersampling factor per axis (SSAA; 1 = off).
+        device: Warp device (default: the frame's).
+
+    Examples:
+        >>> import render
+        >>> r = render.Rasterizer(64, 48)
+        >>> # image = r.render(frame)   # (48, 64, 4) uint8, sRGB, row 0 on top
+    """
+
+    def __init__(self, width: int, height: int, *, samples: int = 1, device=None):
+        self.width, self.height, self.samples = int(width), int(height), int(samples)
+        self._device = device
+        self.fb: Framebuffer | None = None
+
+    def _framebuffer(self, device) -> Framebuffer:
+        device = wp.get_device(self._device if self._device is not None else device)
+        if self.fb is None or self.fb.device != device:
+            self.fb = Framebuffer(self.width, self.height, samples=self.samples, device=device)
+        return self.fb
+
+    def draw(self, frame: Frame) -> Framebuffer:
+        """Run the pipeline for ``frame``; the result stays in the framebuffer."""
+        fb = self._framebuffer(frame.device)
+        fb.clear(frame.background)
+        view, proj = camera_matrices(frame.camera, fb.sample_width, fb.sample_height)
+        lights = make_lights(frame.lights, fb.device)
+        ortho = frame.camera.projection == "orthographic"
+        for pts in frame.points:
+            mat = make_material(frame.material(pts.material))
+            draw_points(fb, pts.positions, pts.radii, pts.colors, pts.alive, start=pts.start,
+                        count=pts.size, view=view, proj=proj, eye=frame.camera.eye, ortho=ortho,
+                        lights=lights, material=mat)
+        return fb
+
+    def render_device(self, frame: Frame) -> wp.array:
+        """Draw and resolve; the sRGB RGBA8 image stays on the device (H, W, 4)."""
+        return self.draw(frame).resolve()
+
+    def render(self, frame: Frame) -> np.ndarray:
+        """Draw, resolve and copy back: (height, width, 4) uint8 sRGB, row 0 on top."""
+        return self.render_device(frame).numpy()

@@ -1,0 +1,218 @@
+"""Run a shot to files: the output layout every frontend and test relies on.
+
+``DIR/`` holds::
+
+    frames/frame_0000.png ...   frame 0 is the initial state, before any step
+    <scene>.mp4 (or .gif)       encoded on a worker thread
+    <scene>.usdc (or .usda)     time code = frame index
+    checkpoints/frame_NNNN.npz  with --checkpoint-every K
+    manifest.json               resolved scene, seed, versions, device, command line
+    stats.csv                   with --stats-csv: energy, momentum, particle count per frame
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import platform
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+import sim
+
+from .io import FrameWriter, atomic_path
+from .scene import Shot
+
+
+@dataclass
+class RunOptions:
+    out_dir: Path
+    renderer: str | None = None  # software | gl | none (None: the scene's)
+    resolution: tuple[int, int] | None = None
+    png: bool | None = None
+    video: str | None = None
+    usd: bool | None = None
+    usd_format: str | None = None
+    stats_csv: bool = False
+    checkpoint_every: int = 0
+    resume: bool = False
+    start: int = 0  # first frame to write (earlier frames are simulated, not written)
+    quiet: bool = False
+    command_line: list[str] = field(default_factory=list)
+
+
+@dataclass
+class RunSummary:
+    frames: int
+    simulated_time: float
+    wall_time: float
+    files: list[Path]
+    exit_code: int = 0
+    message: str = ""
+    steps: int = 0
+
+
+def make_renderer(kind: str, width: int, height: int, samples: int):
+    if kind == "software":
+        from .raster import Rasterizer
+
+        return Rasterizer(width, height, samples=samples)
+    if kind == "gl":
+        try:
+            from .gl import GLRenderer
+        except ImportError as exc:
+            raise RuntimeError(f"the GL renderer is not available: {exc}") from exc
+        return GLRenderer(width, height, samples=samples)
+    return None
+
+
+def _versions() -> dict[str, str]:
+    import warp as wp
+
+    out = {"kinema": sim.__version__, "python": platform.python_version(),
+           "warp": wp.config.version, "numpy": np.__version__}
+    try:
+        from pxr import Usd
+
+        out["usd"] = ".".join(str(v) for v in Usd.GetVersion())
+    except ImportError:
+        pass
+    return out
+
+
+def _latest_checkpoint(out_dir: Path) -> Path | None:
+    cks = sorted((out_dir / "checkpoints").glob("frame_*.npz"))
+    return cks[-1] if cks else None
+
+
+def run_shot(shot: Shot, opts: RunOptions) -> RunSummary:
+    """Simulate and write a shot. Never raises for divergence or Ctrl-C: the summary's
+    ``exit_code`` is 3 or 130 and every file written so far is complete and valid."""
+    out = Path(opts.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    rs, os_ = shot.render_settings, shot.output_settings
+    renderer_kind = opts.renderer or rs.renderer
+    width, height = opts.resolution or rs.resolution
+    png = os_.png if opts.png is None else opts.png
+    video_fmt = opts.video or os_.video
+    usd_on = os_.usd if opts.usd is None else opts.usd
+    usd_fmt = opts.usd_format or os_.usd_format
+    stats_on = opts.stats_csv or os_.stats_csv
+    renderer = make_renderer(renderer_kind, width, height, rs.samples)
+    if renderer is None:
+        png, video_fmt = False, "none"
+    simulator = shot.simulator
+    first_frame = 0
+    if opts.resume:
+        ck = _latest_checkpoint(out)
+        if ck is None:
+            raise FileNotFoundError(f"{out}: --resume found no checkpoints/frame_*.npz")
+        simulator.load_checkpoint(ck)
+        first_frame = simulator.frame + 1
+    total = shot.frames
+    files: list[Path] = []
+    video_path = out / f"{shot.name}.{video_fmt}" if video_fmt != "none" else None
+    writer = FrameWriter(out / "frames" if png else None, video_path, shot.fps,
+                         video_fmt if video_fmt != "none" else "mp4")
+    if opts.resume and video_path is not None:
+        from .io import read_image
+
+        # the video covers the whole shot: feed it the frames already on disk
+        for i in range(opts.start, first_frame):
+            f = out / "frames" / f"frame_{i:04d}.png"
+            if f.exists():
+                writer.submit(i, read_image(f), png=False)
+    usd = None
+    if usd_on:
+        from .usd import UsdWriter
+
+        usd = UsdWriter(out / f"{shot.name}.{usd_fmt}", shot.fps, resume=opts.resume)
+    stats_rows: list[dict] = []
+    stats_path = out / "stats.csv"
+    if opts.resume and stats_on and stats_path.exists():
+        with open(stats_path, newline="") as fh:
+            stats_rows = [r for r in csv.DictReader(fh) if int(r["frame"]) < first_frame]
+
+    def emit() -> None:
+        if simulator.frame < opts.start:
+            return
+        frame = shot.frame()
+        if renderer is not None:
+            writer.submit(frame.index, renderer.render(frame), png=png)
+        if usd is not None:
+            usd.write(frame)
+        if stats_on:
+            stats_rows.append(simulator.diagnostics())
+
+    exit_code, message = 0, ""
+    t0 = time.perf_counter()
+    steps0 = simulator.steps_taken
+    progress = None
+    if not opts.quiet:
+        from tqdm import tqdm
+
+        progress = tqdm(total=total + 1, initial=first_frame, unit="frame", desc=shot.name,
+                        file=sys.stderr, leave=False)
+    try:
+        if not opts.resume:
+            emit()
+            if progress:
+                progress.update(1)
+        while simulator.frame < total:
+            simulator.step_frame()
+            emit()
+            if progress:
+                progress.update(1)
+            k = opts.checkpoint_every
+            if k and simulator.frame % k == 0:
+                if usd is not None:
+                    usd.save()
+                simulator.save_checkpoint(out / "checkpoints" / f"frame_{simulator.frame:04d}.npz",
+                                          meta={"scene": shot.name})
+    except sim.SimulationDiverged as exc:
+        exit_code, message = 3, str(exc)
+    except KeyboardInterrupt:
+        exit_code, message = 130, "interrupted; outputs up to the last finished frame are valid"
+    finally:
+        if progress:
+            progress.close()
+        video = writer.close()
+        if video:
+            files.append(video)
+        files.extend(writer.written[:0])
+        if usd is not None:
+            files.append(usd.close())
+    if stats_on:
+        with atomic_path(stats_path) as tmp, open(tmp, "w", newline="") as fh:
+            cols = list(stats_rows[0].keys()) if stats_rows else ["frame"]
+            w = csv.DictWriter(fh, fieldnames=cols)
+            w.writeheader()
+            w.writerows(stats_rows)
+        files.append(stats_path)
+    wall = time.perf_counter() - t0
+    manifest = {
+        "scene": shot.name,
+        "scene_file": str(shot.path),
+        "resolved_scene": shot.scene.model_dump(mode="json"),
+        "seed": shot.scene.sim.seed,
+        "device": str(shot.model.device),
+        "versions": _versions(),
+        "command_line": opts.command_line,
+        "frames_written": simulator.frame + 1,
+        "exit_code": exit_code,
+        "message": message,
+        "renderer": renderer_kind,
+        "resolution": [width, height],
+    }
+    with atomic_path(out / "manifest.json") as tmp:
+        tmp.write_text(json.dumps(manifest, indent=2))
+    files.append(out / "manifest.json")
+    if png:
+        files.insert(0, out / "frames")
+    return RunSummary(frames=simulator.frame, simulated_time=simulator.time, wall_time=wall,
+                      files=files, exit_code=exit_code, message=message,
+                      steps=simulator.steps_taken - steps0)

@@ -1,0 +1,369 @@
+"""Warp kernels of the particle core: per-particle force terms, colliders and integrators.
+
+The per-particle forces (gravity, linear and quadratic drag, wind) and the colliders (ground
+plane, spheres, boxes) are ``@wp.func`` terms. Every integrator kernel composes them, so the
+common step is one pass over memory: read x, v (and f when coupled forces exist), write x, v.
+The divergence guard is folded into the same pass and costs a write only when it fires.
+"""
+
+import warp as wp
+
+# The guard's "no problem seen" sentinel for the min-reductions.
+GUARD_CLEAR = 2147483647
+GUARD_NAN = 1
+GUARD_SPEED = 2
+
+
+@wp.struct
+class ForceParams:
+    """Uniform per-particle force terms, identical for every particle of a model."""
+
+    gravity: wp.vec3  # [m/s^2]
+    drag_linear: float  # [N s/m]        f = -k (v - wind)
+    drag_quadratic: float  # [N s^2/m^2]  f = -c |v - wind| (v - wind)
+    wind: wp.vec3  # [m/s] air velocity that drag acts relative to
+    has_coupled: int  # 1 when particle_f holds coupled forces to add
+
+
+@wp.struct
+class ColliderParams:
+    """Static colliders. Spheres and boxes are small arrays looped in the kernel."""
+
+    ground: int  # 1 if the ground plane y = ground_height exists
+    ground_height: float  # [m]
+    ground_restitution: float
+    ground_friction: float
+    sphere_count: int
+    sphere_center: wp.array[wp.vec3]
+    sphere_radius: wp.array[float]
+    sphere_restitution: wp.array[float]
+    sphere_friction: wp.array[float]
+    box_count: int
+    box_lower: wp.array[wp.vec3]
+    box_upper: wp.array[wp.vec3]
+    box_restitution: wp.array[float]
+    box_friction: wp.array[float]
+
+
+@wp.struct
+class GuardParams:
+    """Divergence guard: flags the first substep in a frame where a particle goes bad."""
+
+    flags: wp.array[wp.int32]  # [min substep, min particle, kind bits]
+    max_speed: float  # [m/s]
+
+
+@wp.func
+def gravity_force(mass: float, params: ForceParams):
+    return params.gravity * mass
+
+
+@wp.func
+def drag_force(v: wp.vec3, params: ForceParams):
+    rel = v - params.wind
+    return -params.drag_linear * rel - params.drag_quadratic * wp.length(rel) * rel
+
+
+@wp.func
+def local_force(v: wp.vec3, mass: float, params: ForceParams):
+    """Sum of the independent (per-particle) forces [N]."""
+    return gravity_force(mass, params) + drag_force(v, params)
+
+
+@wp.func
+def contact_response(v: wp.vec3, n: wp.vec3, restitution: float, friction: float):
+    """Velocity after an impulsive contact with a static surface of outward normal n.
+
+    The normal part is reflected with restitution e; the tangential part is reduced by
+    Coulomb friction with the normal impulse (1 + e)|v_n| and never reversed.
+    """
+    vn = wp.dot(v, n)
+    if vn >= 0.0:
+        return v
+    vt = v - n * vn
+    vt_len = wp.length(vt)
+    scale = float(0.0)
+    if vt_len > 0.0:
+        scale = wp.max(0.0, 1.0 - friction * (1.0 + restitution) * (-vn) / vt_len)
+    return vt * scale - n * (vn * restitution)
+
+
+@wp.func
+def collide_box(x: wp.vec3, lo: wp.vec3, hi: wp.vec3):
+    """Nearest exit of x from the box [lo, hi]: (depth, outward normal); depth <= 0 outside."""
+    inside = x[0] > lo[0] and x[0] < hi[0] and x[1] > lo[1] and x[1] < hi[1]
+    inside = inside and x[2] > lo[2] and x[2] < hi[2]
+    if not inside:
+        return float(0.0), wp.vec3(0.0, 1.0, 0.0)
+    best = x[0] - lo[0]
+    n = wp.vec3(-1.0, 0.0, 0.0)
+    if hi[0] - x[0] < best:
+        best = hi[0] - x[0]
+        n = wp.vec3(1.0, 0.0, 0.0)
+    if x[1] - lo[1] < best:
+        best = x[1] - lo[1]
+        n = wp.vec3(0.0, -1.0, 0.0)
+    if hi[1] - x[1] < best:
+        best = hi[1] - x[1]
+        n = wp.vec3(0.0, 1.0, 0.0)
+    if x[2] - lo[2] < best:
+        best = x[2] - lo[2]
+        n = wp.vec3(0.0, 0.0, -1.0)
+    if hi[2] - x[2] < best:
+        best = hi[2] - x[2]
+        n = wp.vec3(0.0, 0.0, 1.0)
+    return best, n
+
+
+@wp.func
+def collide(x: wp.vec3, v: wp.vec3, radius: float, colliders: ColliderParams):
+    """Project a particle of the given radius out of every collider and respond."""
+    xo = x
+    vo = v
+    if colliders.ground != 0:
+        depth = colliders.ground_height + radius - xo[1]
+        if depth > 0.0:
+            n = wp.vec3(0.0, 1.0, 0.0)
+            xo = xo + n * depth
+            vo = contact_response(vo, n, colliders.ground_restitution, colliders.ground_friction)
+    for s in range(colliders.sphere_count):
+        c = colliders.sphere_center[s]
+        d = xo - c
+        dist = wp.length(d)
+        reach = colliders.sphere_radius[s] + radius
+        if dist < reach and dist > 0.0:
+            n = d / dist
+            xo = c + n * reach
+            vo = contact_response(vo, n, colliders.sphere_restitution[s], colliders.sphere_friction[s])
+    for b in range(colliders.box_count):
+        pad = wp.vec3(radius)
+        depth, n = collide_box(xo, colliders.box_lower[b] - pad, colliders.box_upper[b] + pad)
+        if depth > 0.0:
+            xo = xo + n * depth
+            vo = contact_response(vo, n, colliders.box_restitution[b], colliders.box_friction[b])
+    return xo, vo
+
+
+@wp.func
+def guard_check(tid: int, x: wp.vec3, v: wp.vec3, substep: int, guard: GuardParams):
+    bad = int(0)
+    if not (wp.isfinite(x) and wp.isfinite(v)):
+        bad = GUARD_NAN
+    elif wp.length_sq(v) > guard.max_speed * guard.max_speed:
+        bad = GUARD_SPEED
+    if bad != 0:
+        wp.atomic_min(guard.flags, 0, substep)
+        wp.atomic_min(guard.flags, 1, tid)
+        wp.atomic_or(guard.flags, 2, bad)
+
+
+@wp.func
+def total_accel(
+    i: int, v: wp.vec3, mass: float, inv_mass: float, f: wp.array[wp.vec3], params: ForceParams
+):
+    force = local_force(v, mass, params)
+    if params.has_coupled != 0:
+        force = force + f[i]
+    return force * inv_mass
+
+
+@wp.func
+def advance_time(
+    tid: int, time_in: wp.array[wp.float64], time_out: wp.array[wp.float64], dt: float
+):
+    if tid == 0:
+        time_out[0] = time_in[0] + wp.float64(dt)
+
+
+@wp.kernel
+def integrate_euler(
+    # Model:
+    mass: wp.array[float],
+    inv_mass: wp.array[float],
+    radius: wp.array[float],
+    params: ForceParams,
+    colliders: ColliderParams,
+    guard: GuardParams,
+    # State in:
+    x_in: wp.array[wp.vec3],
+    v_in: wp.array[wp.vec3],
+    f_in: wp.array[wp.vec3],
+    alive: wp.array[wp.int32],
+    time_in: wp.array[wp.float64],
+    dt: float,
+    semi_implicit: int,
+    substep: int,
+    # State out:
+    x_out: wp.array[wp.vec3],
+    v_out: wp.array[wp.vec3],
+    time_out: wp.array[wp.float64],
+):
+    """Explicit Euler (x moves with the old v) or semi-implicit Euler (with the new v)."""
+    tid = wp.tid()
+    advance_time(tid, time_in, time_out, dt)
+    x = x_in[tid]
+    v = v_in[tid]
+    if alive[tid] == 0:
+        x_out[tid] = x
+        v_out[tid] = v
+        return
+    w = inv_mass[tid]
+    if w == 0.0:  # kinematic: moves with its own velocity, feels nothing
+        x_out[tid] = x + v * dt
+        v_out[tid] = v
+        return
+    a = total_accel(tid, v, mass[tid], w, f_in, params)
+    v_new = v + a * dt
+    x_new = x + v * dt
+    if semi_implicit != 0:
+        x_new = x + v_new * dt
+    x_new, v_new = collide(x_new, v_new, radius[tid], colliders)
+    guard_check(tid, x_new, v_new, substep, guard)
+    x_out[tid] = x_new
+    v_out[tid] = v_new
+
+
+@wp.kernel
+def verlet_kick_drift(
+    # Model:
+    mass: wp.array[float],
+    inv_mass: wp.array[float],
+    params: ForceParams,
+    # State in:
+    x_in: wp.array[wp.vec3],
+    v_in: wp.array[wp.vec3],
+    f_in: wp.array[wp.vec3],
+    alive: wp.array[wp.int32],
+    time_in: wp.array[wp.float64],
+    dt: float,
+    # State out:
+    x_out: wp.array[wp.vec3],
+    v_out: wp.array[wp.vec3],
+    time_out: wp.array[wp.float64],
+):
+    """First half of velocity Verlet: v_half = v + a dt/2, x' = x + v_half dt."""
+    tid = wp.tid()
+    advance_time(tid, time_in, time_out, dt)
+    x = x_in[tid]
+    v = v_in[tid]
+    w = inv_mass[tid]
+    if alive[tid] != 0:
+        if w != 0.0:
+            v = v + total_accel(tid, v, mass[tid], w, f_in, params) * (0.5 * dt)
+        x = x + v * dt
+    x_out[tid] = x
+    v_out[tid] = v
+
+
+@wp.kernel
+def verlet_kick(
+    # Model:
+    mass: wp.array[float],
+    inv_mass: wp.array[float],
+    radius: wp.array[float],
+    params: ForceParams,
+    colliders: ColliderParams,
+    guard: GuardParams,
+    # State (the drifted state, updated in place):
+    f: wp.array[wp.vec3],
+    alive: wp.array[wp.int32],
+    dt: float,
+    substep: int,
+    x: wp.array[wp.vec3],
+    v: wp.array[wp.vec3],
+):
+    """Second half of velocity Verlet: v' = v_half + a(x') dt/2, then the colliders."""
+    tid = wp.tid()
+    w = inv_mass[tid]
+    if alive[tid] == 0 or w == 0.0:
+        return
+    vh = v[tid]
+    v_new = vh + total_accel(tid, vh, mass[tid], w, f, params) * (0.5 * dt)
+    x_new, v_new = collide(x[tid], v_new, radius[tid], colliders)
+    guard_check(tid, x_new, v_new, substep, guard)
+    x[tid] = x_new
+    v[tid] = v_new
+
+
+@wp.kernel
+def rk4_stage(
+    # Model:
+    mass: wp.array[float],
+    inv_mass: wp.array[float],
+    params: ForceParams,
+    # Stage input (the point the derivative is evaluated at):
+    xs: wp.array[wp.vec3],
+    vs: wp.array[wp.vec3],
+    f: wp.array[wp.vec3],
+    alive: wp.array[wp.int32],
+    # Base state:
+    x0: wp.array[wp.vec3],
+    v0: wp.array[wp.vec3],
+    weight: float,  # 1/6 or 2/6: this stage's share of the final sum
+    next_scale: float,  # dt/2, dt/2, dt, 0: offset of the next stage's input
+    dt: float,
+    first: int,
+    # Out:
+    x_acc: wp.array[wp.vec3],
+    v_acc: wp.array[wp.vec3],
+    x_next: wp.array[wp.vec3],
+    v_next: wp.array[wp.vec3],
+):
+    """One RK4 stage: k = (v_s, a(x_s, v_s)); acc += weight*dt*k; next = base + scale*k."""
+    tid = wp.tid()
+    w = inv_mass[tid]
+    kx = vs[tid]
+    kv = wp.vec3(0.0)
+    if alive[tid] != 0 and w != 0.0:
+        kv = total_accel(tid, vs[tid], mass[tid], w, f, params)
+    ax = kx * (weight * dt)
+    av = kv * (weight * dt)
+    if first == 0:
+        ax = ax + x_acc[tid]
+        av = av + v_acc[tid]
+    x_acc[tid] = ax
+    v_acc[tid] = av
+    x_next[tid] = x0[tid] + kx * next_scale
+    v_next[tid] = v0[tid] + kv * next_scale
+
+
+@wp.kernel
+def rk4_finish(
+    # Model:
+    radius: wp.array[float],
+    inv_mass: wp.array[float],
+    colliders: ColliderParams,
+    guard: GuardParams,
+    # In:
+    x0: wp.array[wp.vec3],
+    v0: wp.array[wp.vec3],
+    x_acc: wp.array[wp.vec3],
+    v_acc: wp.array[wp.vec3],
+    alive: wp.array[wp.int32],
+    time_in: wp.array[wp.float64],
+    dt: float,
+    substep: int,
+    # Out:
+    x_out: wp.array[wp.vec3],
+    v_out: wp.array[wp.vec3],
+    time_out: wp.array[wp.float64],
+):
+    """Combine the RK4 stages, then apply the colliders and the guard."""
+    tid = wp.tid()
+    advance_time(tid, time_in, time_out, dt)
+    if alive[tid] == 0:
+        x_out[tid] = x0[tid]
+        v_out[tid] = v0[tid]
+        return
+    x_new = x0[tid] + x_acc[tid]
+    v_new = v0[tid] + v_acc[tid]
+    if inv_mass[tid] != 0.0:
+        x_new, v_new = collide(x_new, v_new, radius[tid], colliders)
+        guard_check(tid, x_new, v_new, substep, guard)
+    x_out[tid] = x_new
+    v_out[tid] = v_new
+
+
+@wp.kernel
+def clear_vec3(a: wp.array[wp.vec3]):
+    a[wp.tid()] = wp.vec3(0.0)
