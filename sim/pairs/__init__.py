@@ -1,3 +1,6 @@
-"""Kinema engine: pairs (see the issue that owns it). Public names are listed in __all__."""
+"""Kinema engine: pair forces (gravitation, Coulomb, Lennard-Jones, user pair laws) and the
+engine's one neighbour-query module (:class:`NeighborGrid`). Public names are in __all__."""
 
-__all__: list[str] = []
+from .neighbors import NeighborGrid
+
+__all__: list[str] = ["NeighborGrid"]
