@@ -61,5 +61,8 @@ class Rasterizer:
         return self.draw(frame).resolve()
 
     def render(self, frame: Frame) -> np.ndarray:
-        """Draw, resolve and copy back: (height, width, 4) uint8 sRGB, row 0 on top."""
-        return self.render_device(frame).numpy()
+        """Draw, resolve and copy back: (height, width, 4) uint8 sRGB, row 0 on top.
+
+        Always a fresh array: on the CPU ``wp.array.numpy()`` is a view of the framebuffer,
+        which the next frame overwrites while a writer thread may still hold this one."""
+        return self.render_device(frame).numpy().copy()

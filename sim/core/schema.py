@@ -8,7 +8,7 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import Field, field_validator
 
-from ..schema import BuildContext, Section, register_section
+from ..schema import BuildContext, BuildError, Section, register_section
 from .solver import INTEGRATOR_NAMES
 from .visuals import ParticleGroup
 
@@ -44,7 +44,9 @@ class ParticlesSection(Section):
     """A block of particles placed by a simple distribution."""
 
     name: str = Field("particles", description="ASCII name of the group")
-    shape: Literal["points", "box", "sphere", "disk", "lattice"] = "box"
+    shape: Literal["points", "box", "sphere", "disk", "lattice", "file"] = "box"
+    file: str | None = Field(None, description="shape 'file': .npy (N, 3) or .csv / .txt "
+                             "(x, y, z per row) positions, relative to the scene file")
     count: int = Field(100, ge=1, le=100_000_000, description="particles (random shapes)")
     center: Vec3 = (0.0, 1.0, 0.0)
     size: Vec3 = Field((1.0, 1.0, 1.0), description="box edge lengths / lattice extent [m]")
@@ -81,8 +83,25 @@ class ColliderSection(Section):
     material: str | None = None
 
 
+def load_points_file(path) -> np.ndarray:
+    """(N, 3) positions from a .npy file or a text file with x, y, z per row."""
+    from pathlib import Path
+
+    path = Path(path)
+    if path.suffix == ".npy":
+        arr = np.load(path, allow_pickle=False)
+    else:
+        arr = np.loadtxt(path, delimiter="," if path.suffix == ".csv" else None, ndmin=2)
+    arr = np.asarray(arr, np.float64)
+    if arr.ndim != 2 or arr.shape[1] != 3 or arr.shape[0] == 0:
+        raise ValueError(f"expected (N, 3) positions, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError("positions contain NaN or Inf")
+    return arr
+
+
 def sample_particles(p: ParticlesSection, rng: np.random.Generator) -> np.ndarray:
-    """Positions (N, 3) of a particle block."""
+    """Positions (N, 3) of a particle block (shape 'file' is loaded by the build step)."""
     c = np.asarray(p.center, np.float64)
     if p.shape == "points":
         if not p.positions:
@@ -123,7 +142,18 @@ def _build_particles(blocks: list[ParticlesSection], ctx: BuildContext) -> None:
     for i, p in enumerate(blocks):
         name = p.name if names.count(p.name) == 1 else f"{p.name}_{i}"
         ctx.check_material(f"particles[{i}].material", p.material)
-        x = sample_particles(p, ctx.rng)
+        if p.shape == "file":
+            key = f"particles[{i}].file"
+            if not p.file:
+                raise BuildError(key, "shape 'file' needs a file = '...' key")
+            try:
+                x = load_points_file(ctx.resolve_asset(key, p.file))
+            except (ValueError, OSError) as exc:
+                raise BuildError(key, f"cannot read positions: {exc}", p.file) from None
+        elif p.shape == "points" and not p.positions:
+            raise BuildError(f"particles[{i}].positions", "shape 'points' needs positions")
+        else:
+            x = sample_particles(p, ctx.rng)
         n = x.shape[0]
         v = np.broadcast_to(np.asarray(p.velocity), (n, 3)).copy()
         if p.velocity_jitter > 0:
@@ -152,8 +182,6 @@ def _build_colliders(cs: list[ColliderSection], ctx: BuildContext) -> None:
                                   friction=c.friction)
         else:
             if any(lo >= hi for lo, hi in zip(c.lower, c.upper)):
-                from ..schema import BuildError
-
                 raise BuildError(f"colliders[{i}].upper", "box upper must exceed lower on every axis",
                                  c.upper)
             b.add_box_collider(c.lower, c.upper, restitution=c.restitution, friction=c.friction)
