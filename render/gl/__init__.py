@@ -1,3 +1,12 @@
-"""moderngl (GLSL) renderer and its off-screen contexts (issue: hardware path)."""
+"""moderngl (GLSL) renderer and its off-screen contexts (issue: hardware path).
 
-__all__: list[str] = []
+``import render.gl`` is cheap; moderngl is imported when a context is made.
+"""
+
+from ._context import GLUnavailable, create_context
+from .interop import COPY, INTEROP, GeometryBuffer, interop_report
+from .renderer import BLEND_EQUATIONS, BLEND_FACTORS, GLRenderer, gl_blend, vertex_normals
+
+__all__ = ["GLRenderer", "GLUnavailable", "create_context", "gl_blend", "BLEND_FACTORS",
+           "BLEND_EQUATIONS", "GeometryBuffer", "interop_report", "INTEROP", "COPY",
+           "vertex_normals"]

@@ -1,0 +1,428 @@
+"""The GL renderer: draws a :class:`render.Frame` with GLSL programs through moderngl.
+
+Same pipeline and arithmetic as the software :class:`render.raster.Rasterizer`: render at
+``samples`` x the output size into a linear RGBA32F target with a depth buffer (clear ->
+opaque meshes -> lines -> points -> blended meshes), then one resolve pass box-filters each
+samples x samples block and encodes sRGB with ``resolve_srgb``'s formula into an RGBA8UI
+target. Readback flips GL's bottom-up rows so row 0 is on top.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from ..camera import camera_matrices
+from ..frame import Frame, LightKind, Material, MeshDrawable, Reflection, Shading
+from . import _shaders as S
+from ._context import GLUnavailable, create_context
+from .interop import GeometryBuffer, interop_report
+
+# Material.blend factor names -> GL constants (GL enum values; moderngl exposes the same).
+# Note moderngl.PREMULTIPLIED_ALPHA is (SRC_ALPHA, ONE), i.e. additive with alpha, not
+# premultiplied-over (ONE, ONE_MINUS_SRC_ALPHA); we never use its presets, only factors.
+BLEND_FACTORS = {
+    "ZERO": 0x0000, "ONE": 0x0001,
+    "SRC_COLOR": 0x0300, "ONE_MINUS_SRC_COLOR": 0x0301,
+    "SRC_ALPHA": 0x0302, "ONE_MINUS_SRC_ALPHA": 0x0303,
+    "DST_ALPHA": 0x0304, "ONE_MINUS_DST_ALPHA": 0x0305,
+    "DST_COLOR": 0x0306, "ONE_MINUS_DST_COLOR": 0x0307,
+}
+BLEND_EQUATIONS = {
+    "add": 0x8006, "subtract": 0x800A, "reverse_subtract": 0x800B, "min": 0x8007, "max": 0x8008,
+}
+# moderngl's enable flags (its own bits, not GL enums)
+_BLEND, _DEPTH_TEST, _CULL_FACE = 1, 2, 4
+SOFTWARE_ONLY_MODES = ("xor",)  # glLogicOp has no moderngl setter
+
+
+def gl_blend(material: Material) -> tuple[tuple[int, int], int] | None:
+    """((src, dst), equation) GL constants of ``material.blend``, or None when opaque.
+
+    Raises:
+        ValueError: an unknown factor or equation, or a software-only mode (XOR).
+    """
+    eq = str(material.blend_equation).lower()
+    if eq in SOFTWARE_ONLY_MODES:
+        raise ValueError(f"material '{material.name}': blend_equation '{eq}' is software-only "
+                         "(moderngl cannot set glLogicOp); use --renderer software")
+    if material.blend is None:
+        return None
+    try:
+        src, dst = (BLEND_FACTORS[str(f).upper()] for f in material.blend)
+    except KeyError as exc:
+        raise ValueError(f"material '{material.name}': unknown blend factor {exc}; expected one "
+                         f"of {sorted(BLEND_FACTORS)}") from None
+    if eq not in BLEND_EQUATIONS:
+        raise ValueError(f"material '{material.name}': unknown blend_equation '{eq}'; expected "
+                         f"one of {sorted(BLEND_EQUATIONS)}")
+    return (src, dst), BLEND_EQUATIONS[eq]
+
+
+def _f4(a) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float32)
+
+
+def _mat_bytes(m: np.ndarray) -> bytes:
+    return _f4(m).T.tobytes()  # GLSL matrices are column-major
+
+
+def vertex_normals(points: np.ndarray, tris: np.ndarray) -> np.ndarray:
+    """Area-weighted vertex normals (used when a mesh brings none)."""
+    fn = np.cross(points[tris[:, 1]] - points[tris[:, 0]], points[tris[:, 2]] - points[tris[:, 0]])
+    n = np.zeros_like(points)
+    for k in range(3):
+        np.add.at(n, tris[:, k], fn)
+    ln = np.linalg.norm(n, axis=1, keepdims=True)
+    return (n / np.where(ln > 0, ln, 1.0)).astype(np.float32)
+
+
+class _MeshSlot:
+    """GL buffers of one mesh drawable, kept between frames."""
+
+    def __init__(self, ctx, interop: str):
+        self.pos = GeometryBuffer(ctx, wp.vec3, interop=interop)
+        self.nrm = GeometryBuffer(ctx, wp.vec3, interop=interop)
+        self.col = GeometryBuffer(ctx, wp.vec3, interop=interop)
+        self.idx = GeometryBuffer(ctx, wp.int32, interop=interop)
+        self.inst = GeometryBuffer(ctx, wp.mat44, interop="off")
+        self.key = None
+        self.idx_src = None
+        self.normals_cache = None
+
+    def buffers(self):
+        return (self.pos, self.nrm, self.col, self.idx)
+
+
+class GLRenderer:
+    """OpenGL renderer of Frames (off-screen, EGL).
+
+    Args:
+        width, height: Output image size [px].
+        samples: Supersampling factor per axis (SSAA, the software rasterizer's box filter).
+        interop: "auto" (CUDA-GL interop for CUDA arrays where available) or "off" (copies).
+        backend: moderngl context backend ("egl" default, see :func:`create_context`).
+        ctx: An existing moderngl context to draw with (then ``backend`` is ignored).
+
+    Raises:
+        GLUnavailable: no OpenGL 3.3 context (the message names the package or driver).
+
+    Examples:
+        >>> from render.gl import GLRenderer
+        >>> r = GLRenderer(64, 48, samples=2)
+        >>> # image = r.render(frame)   # (48, 64, 4) uint8, sRGB, row 0 on top
+    """
+
+    def __init__(self, width: int, height: int, *, samples: int = 1, interop: str = "auto",
+                 backend: str | None = None, ctx=None):
+        if width < 1 or height < 1 or samples < 1:
+            raise ValueError("GLRenderer needs width, height, samples >= 1")
+        self.width, self.height, self.samples = int(width), int(height), int(samples)
+        self.interop = interop
+        self.ctx = ctx if ctx is not None else create_context(backend=backend)
+        ctx = self.ctx
+        sw, sh = self.sample_width, self.sample_height
+        limit = ctx.info.get("GL_MAX_TEXTURE_SIZE", 16384)
+        if max(sw, sh) > limit:
+            raise ValueError(f"{sw}x{sh} samples exceed GL_MAX_TEXTURE_SIZE {limit}")
+        self.color = ctx.texture((sw, sh), 4, dtype="f4")
+        self.color.filter = (0x2600, 0x2600)  # NEAREST: the resolve uses texelFetch anyway
+        self.depth = ctx.depth_texture((sw, sh))
+        self.fbo = ctx.framebuffer(color_attachments=[self.color], depth_attachment=self.depth)
+        self.out = ctx.texture((self.width, self.height), 4, dtype="u1")
+        self.out_fbo = ctx.framebuffer(color_attachments=[self.out])
+        self.points_prog = ctx.program(vertex_shader=S.POINTS_VS, fragment_shader=S.POINTS_FS)
+        self.mesh_prog = ctx.program(vertex_shader=S.MESH_VS, geometry_shader=S.MESH_GS,
+                                     fragment_shader=S.MESH_FS)
+        self.lines_prog = ctx.program(vertex_shader=S.LINES_VS, fragment_shader=S.LINES_FS)
+        self.resolve_prog = ctx.program(vertex_shader=S.FULLSCREEN_VS, fragment_shader=S.RESOLVE_FS)
+        self.empty_vao = ctx.vertex_array(self.resolve_prog, [])
+        self.corners = ctx.buffer(_f4([0, 0, 1, 0, 0, 1, 1, 1]).tobytes())
+        self._point_slots: dict[int, tuple] = {}
+        self._mesh_slots: dict[int, _MeshSlot] = {}
+        self._line_slots: dict[int, tuple] = {}
+        self._ones = {}
+
+    @property
+    def sample_width(self) -> int:
+        return self.width * self.samples
+
+    @property
+    def sample_height(self) -> int:
+        return self.height * self.samples
+
+    # -- uniforms ---------------------------------------------------------------------
+    @staticmethod
+    def _set(prog, name, value):
+        if name in prog:
+            u = prog[name]
+            if isinstance(value, (bytes, bytearray)):
+                u.write(value)
+            else:
+                u.value = value
+
+    def _set_lights(self, prog, lights) -> None:
+        n = len(lights)
+        if n > S.MAX_LIGHTS:
+            raise ValueError(f"the GL renderer supports at most {S.MAX_LIGHTS} lights, got {n}")
+        pad = S.MAX_LIGHTS
+
+        def vec3s(vals):
+            a = np.zeros((pad, 3), np.float32)
+            if n:
+                a[:n] = np.asarray(vals, np.float32).reshape(n, 3)
+            return a.tobytes()
+
+        def floats(vals):
+            a = np.zeros(pad, np.float32)
+            a[:n] = vals
+            return a.tobytes()
+
+        dirs = []
+        for li in lights:  # same normalization as make_lights
+            d = np.asarray(li.direction, np.float64)
+            nd = np.linalg.norm(d)
+            dirs.append(d / nd if nd > 0 else np.array([0.0, -1.0, 0.0]))
+        kinds = np.zeros(pad, np.int32)
+        kinds[:n] = [int(li.kind) for li in lights]
+        self._set(prog, "n_lights", n)
+        self._set(prog, "light_kind", kinds.tobytes())
+        self._set(prog, "light_position", vec3s([li.position for li in lights]))
+        self._set(prog, "light_direction", vec3s(dirs))
+        self._set(prog, "light_ambient", vec3s([li.ambient for li in lights]))
+        self._set(prog, "light_diffuse", vec3s([li.diffuse for li in lights]))
+        self._set(prog, "light_specular", vec3s([li.specular for li in lights]))
+        self._set(prog, "light_attenuation", vec3s([li.attenuation for li in lights]))
+        self._set(prog, "light_cos_cutoff", floats([np.cos(li.spot_cutoff) for li in lights]))
+        self._set(prog, "light_exponent", floats([li.spot_exponent for li in lights]))
+
+    def _set_material(self, prog, m: Material) -> None:
+        self._set(prog, "m_ka", tuple(map(float, m.ka)))
+        self._set(prog, "m_kd", tuple(map(float, m.kd)))
+        self._set(prog, "m_ks", tuple(map(float, m.ks)))
+        self._set(prog, "m_shininess", float(m.shininess))
+        self._set(prog, "m_emission", tuple(map(float, m.emission)))
+        self._set(prog, "m_alpha", float(m.alpha))
+        self._set(prog, "m_blinn", 1 if m.reflection == Reflection.BLINN_PHONG else 0)
+
+    def _set_camera(self, prog, frame: Frame, view, proj) -> None:
+        vp = (proj @ view).astype(np.float32)
+        self._set(prog, "vp", _mat_bytes(vp))
+        self._set(prog, "inv_vp", _mat_bytes(np.linalg.inv(proj @ view)))
+        self._set(prog, "eye", tuple(map(float, frame.camera.eye)))
+        self._set(prog, "ortho", 1 if frame.camera.projection == "orthographic" else 0)
+        self._set(prog, "view_dir", tuple(map(float, -np.asarray(view[2, :3], np.float32))))
+        self._set(prog, "size", (float(self.sample_width), float(self.sample_height)))
+
+    # -- stages -----------------------------------------------------------------------
+    def _constant(self, n: int, dtype, value, device):
+        key = (n, dtype, value, str(device))
+        if key not in self._ones:
+            self._ones = {k: v for k, v in self._ones.items() if k[0] == n}  # bounded cache
+            if dtype is wp.vec3:
+                self._ones[key] = wp.array(np.tile(_f4(value), (n, 1)), dtype=wp.vec3, device=device)
+            else:
+                self._ones[key] = wp.full(n, value, dtype=dtype, device=device)
+        return self._ones[key]
+
+    def draw_points(self, frame: Frame, view, proj) -> None:
+        prog = self.points_prog
+        self._set_camera(prog, frame, view, proj)
+        self._set(prog, "radius_scale", float(proj[1, 1] * 0.5 * self.sample_height))
+        self._set(prog, "max_radius_px", float(max(self.sample_width, self.sample_height)))
+        self._set_lights(prog, frame.lights)
+        for pts in frame.points:
+            n = pts.size
+            if n <= 0:
+                continue
+            slot = self._point_slots.get(pts.name)
+            if slot is None:
+                bufs = tuple(GeometryBuffer(self.ctx, dt, interop=self.interop)
+                             for dt in (wp.vec3, wp.float32, wp.vec3, wp.int32))
+                vao = self.ctx.vertex_array(prog, [
+                    (self.corners, "2f", "in_corner"),
+                    (bufs[0].buffer, "3f/i", "in_center"),
+                    (bufs[1].buffer, "1f/i", "in_radius"),
+                    (bufs[2].buffer, "3f/i", "in_color"),
+                    (bufs[3].buffer, "1i/i", "in_alive"),
+                ])
+                slot = self._point_slots[pts.name] = (bufs, vao, pts)
+            bufs, vao, _ = slot
+            alive = pts.alive if pts.alive is not None else self._constant(
+                pts.positions.shape[0], wp.int32, 1, pts.positions.device)
+            for buf, arr in zip(bufs, (pts.positions, pts.radii, pts.colors, alive)):
+                buf.upload(arr, start=pts.start, count=n)
+            self._set_material(prog, frame.material(pts.material))
+            self.ctx.disable(_BLEND)  # impostors are opaque, as in software
+            vao.render(mode=0x0005, vertices=4, instances=n)  # TRIANGLE_STRIP
+
+    def _mesh_slot(self, mesh: MeshDrawable) -> _MeshSlot:
+        slot = self._mesh_slots.get(mesh.name)
+        if slot is None:
+            slot = self._mesh_slots[mesh.name] = _MeshSlot(self.ctx, self.interop)
+        return slot
+
+    def _upload_mesh(self, mesh: MeshDrawable, material: Material) -> tuple[_MeshSlot, int, int]:
+        slot = self._mesh_slot(mesh)
+        nv = mesh.points.shape[0]
+        ni = mesh.indices.shape[0]
+        slot.pos.upload(mesh.points)
+        if mesh.normals is not None:
+            slot.nrm.upload(mesh.normals)
+        else:  # geometric vertex normals, recomputed when the mesh deforms
+            if slot.normals_cache is None or mesh.deforming:
+                p = mesh.points.numpy()
+                tris = mesh.indices.numpy().reshape(-1, 3)
+                slot.normals_cache = vertex_normals(p, tris)
+            slot.nrm.write_host(slot.normals_cache)
+        if mesh.colors is not None:
+            slot.col.upload(mesh.colors)
+        else:
+            slot.col.upload(self._constant(nv, wp.vec3, tuple(map(float, material.kd)),
+                                           mesh.points.device))
+        if slot.idx_src is not mesh.indices:  # topology is static unless the array changes
+            slot.idx.upload(mesh.indices)
+            slot.idx_src = mesh.indices
+        if mesh.instances is not None:
+            inst = mesh.instances.numpy().reshape(-1, 4, 4)
+        else:
+            inst = np.eye(4, dtype=np.float32)[None]
+        ninst = slot.inst.write_host(_f4(np.transpose(inst, (0, 2, 1))))  # column-major
+        if slot.key != (nv, ni):
+            slot.vao = self.ctx.vertex_array(self.mesh_prog, [
+                (slot.pos.buffer, "3f", "in_position"),
+                (slot.nrm.buffer, "3f", "in_normal"),
+                (slot.col.buffer, "3f", "in_color"),
+                (slot.inst.buffer, "4f 4f 4f 4f/i", "in_inst0", "in_inst1", "in_inst2", "in_inst3"),
+            ], index_buffer=slot.idx.buffer, index_element_size=4)
+            slot.key = (nv, ni)
+        return slot, ni, ninst
+
+    def draw_meshes(self, frame: Frame, view, proj, *, blended: bool) -> None:
+        prog = self.mesh_prog
+        self._set_camera(prog, frame, view, proj)
+        self._set_lights(prog, frame.lights)
+        for mesh in frame.meshes:
+            mat = frame.material(mesh.material)
+            blend = gl_blend(mat)
+            if (blend is not None) != blended:
+                continue
+            slot, ni, ninst = self._upload_mesh(mesh, mat)
+            if ni == 0:
+                continue
+            self._set_material(prog, mat)
+            self._set(prog, "model", _mat_bytes(mesh.world))
+            self._set(prog, "shading", int(mat.shading))
+            self._set(prog, "two_sided", 0 if mat.cull_backfaces else 1)
+            if mat.cull_backfaces:
+                self.ctx.enable(_CULL_FACE)  # counter-clockwise front faces
+            else:
+                self.ctx.disable(_CULL_FACE)
+            if blend is None:
+                self.ctx.disable(_BLEND)
+            else:
+                self.ctx.enable(_BLEND)
+                self.ctx.blend_func = blend[0]
+                self.ctx.blend_equation = blend[1]
+            slot.vao.render(mode=0x0004, vertices=ni, instances=ninst)
+        self.ctx.disable(_BLEND)
+        self.ctx.disable(_CULL_FACE)
+
+    def draw_lines(self, frame: Frame, view, proj) -> None:
+        prog = self.lines_prog
+        self._set(prog, "vp", _mat_bytes((proj @ view).astype(np.float32)))
+        for ls in frame.lines:
+            slot = self._line_slots.get(ls.name)
+            if slot is None:
+                bufs = tuple(GeometryBuffer(self.ctx, dt, interop=self.interop)
+                             for dt in (wp.vec3, wp.vec3, wp.int32))
+                slot = self._line_slots[ls.name] = [bufs, None, None]
+            bufs = slot[0]
+            nv, ni = ls.points.shape[0], ls.indices.shape[0]
+            bufs[0].upload(ls.points)
+            colors = ls.colors if ls.colors is not None else self._constant(
+                nv, wp.vec3, tuple(map(float, ls.color)), ls.points.device)
+            bufs[1].upload(colors)
+            bufs[2].upload(ls.indices)
+            if slot[2] != (nv, ni):
+                slot[1] = self.ctx.vertex_array(prog, [
+                    (bufs[0].buffer, "3f", "in_position"), (bufs[1].buffer, "3f", "in_color"),
+                ], index_buffer=bufs[2].buffer, index_element_size=4)
+                slot[2] = (nv, ni)
+            self._set(prog, "model", _mat_bytes(ls.world))
+            slot[1].render(mode=0x0001, vertices=ni)  # LINES (1 px wide)
+
+    # -- frame --------------------------------------------------------------------------
+    def draw(self, frame: Frame) -> None:
+        """Run the pipeline for ``frame`` into the sample-resolution linear target."""
+        ctx = self.ctx
+        self.fbo.use()
+        ctx.viewport = (0, 0, self.sample_width, self.sample_height)
+        ctx.enable(_DEPTH_TEST)  # LESS, as in software
+        self.fbo.clear(*map(float, frame.background), 1.0, depth=1.0)
+        view, proj = camera_matrices(frame.camera, self.sample_width, self.sample_height)
+        if frame.meshes:
+            self.draw_meshes(frame, view, proj, blended=False)
+        if frame.lines:
+            self.draw_lines(frame, view, proj)
+        if frame.points:
+            self.draw_points(frame, view, proj)
+        if frame.meshes:
+            self.draw_meshes(frame, view, proj, blended=True)
+        self._forget_stale(frame)
+
+    def _forget_stale(self, frame: Frame) -> None:
+        """Drop GL buffers of drawables no longer in any frame (keeps memory steady)."""
+        live = {d.name for d in (*frame.points, *frame.meshes, *frame.lines)}
+        for slots in (self._point_slots, self._mesh_slots, self._line_slots):
+            for k in [k for k in slots if k not in live]:
+                del slots[k]
+
+    def resolve(self) -> np.ndarray:
+        """Box filter + sRGB into RGBA8 and read back: (H, W, 4) uint8, row 0 on top."""
+        ctx = self.ctx
+        self.out_fbo.use()
+        ctx.viewport = (0, 0, self.width, self.height)
+        ctx.disable(_DEPTH_TEST)
+        self.color.use(location=0)
+        self.resolve_prog["color"].value = 0
+        self.resolve_prog["samples"].value = self.samples
+        self.empty_vao.render(mode=0x0004, vertices=3)
+        data = self.out.read()
+        img = np.frombuffer(data, np.uint8).reshape(self.height, self.width, 4)
+        return np.ascontiguousarray(img[::-1])  # GL rows are bottom-up
+
+    def render(self, frame: Frame) -> np.ndarray:
+        """Draw, resolve and copy back: (height, width, 4) uint8 sRGB, row 0 on top."""
+        self.draw(frame)
+        return self.resolve()
+
+    def render_linear(self, frame: Frame) -> np.ndarray:
+        """Linear float RGBA (height, width, 4), box-filtered on the host (tests)."""
+        self.draw(frame)
+        a = np.frombuffer(self.color.read(), np.float32).reshape(
+            self.sample_height, self.sample_width, 4)[::-1]
+        s = self.samples
+        return a.reshape(self.height, s, self.width, s, 4).mean(axis=(1, 3))
+
+    def geometry_path(self) -> dict:
+        """Which upload path the last frame's geometry took (see :mod:`render.gl.interop`)."""
+        bufs = []
+        for bs, *_ in self._point_slots.values():
+            bufs.extend(bs)
+        for slot in self._mesh_slots.values():
+            bufs.extend(slot.buffers())
+        for bs, *_ in self._line_slots.values():
+            bufs.extend(bs)
+        return interop_report(bufs)
+
+    def release(self) -> None:
+        """Free the GL objects and the context."""
+        self._point_slots.clear()
+        self._mesh_slots.clear()
+        self._line_slots.clear()
+        self.ctx.release()
+
+
+__all__ = ["GLRenderer", "GLUnavailable", "gl_blend", "BLEND_FACTORS", "BLEND_EQUATIONS",
+           "vertex_normals"]
