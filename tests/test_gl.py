@@ -1,0 +1,215 @@
+"""GL renderer (moderngl on EGL, Mesa llvmpipe on CI): context and errors, readback
+orientation, pixel probes of the shading model, blend-factor mapping, the copy fallback of
+the geometry upload, and software-vs-GL agreement on particle frames.
+
+Agreement criterion (issue 8): PSNR >= 35 dB and >= 99 % of pixels within 4/255, with the
+same SSAA factor on both sides.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import pytest
+import warp as wp
+
+from render.frame import (Camera, Frame, Light, LightKind, Material, PointSetDrawable,
+                          Reflection, Shading)
+from render.gl import (BLEND_EQUATIONS, BLEND_FACTORS, COPY, GLRenderer, GLUnavailable,
+                       create_context, gl_blend)
+from render.raster import Rasterizer
+
+W, H = 64, 48
+
+
+@pytest.fixture(scope="module")
+def gl_ctx():
+    # No skip: CI must have a GL (Mesa llvmpipe through EGL, installed by .ci/run).
+    return create_context()
+
+
+def srgb(c):
+    c = np.clip(c, 0.0, 1.0)
+    return np.where(c <= 0.0031308, 12.92 * c, 1.055 * c ** (1 / 2.4) - 0.055)
+
+
+def agreement(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    """(PSNR [dB] over RGB, fraction of pixels with every channel within 4/255)."""
+    d = a[..., :3].astype(np.float64) - b[..., :3]
+    mse = float(np.mean(d ** 2))
+    psnr = float("inf") if mse == 0 else 10 * np.log10(255.0 ** 2 / mse)
+    return psnr, float(np.mean(np.abs(d).max(axis=-1) <= 4))
+
+
+def point_frame(lights, *, n=30, seed=0, material=None, camera=None, device="cpu"):
+    rng = np.random.default_rng(seed)
+    pos = rng.uniform(-1.0, 1.0, (n, 3)).astype(np.float32)
+    pos[:, 1] += 0.5
+    rad = rng.uniform(0.08, 0.3, n).astype(np.float32)
+    col = rng.uniform(0.2, 1.0, (n, 3)).astype(np.float32)
+    alive = (rng.uniform(size=n) > 0.15).astype(np.int32)
+    pts = PointSetDrawable("p", wp.array(pos, dtype=wp.vec3, device=device),
+                           wp.array(rad, dtype=wp.float32, device=device),
+                           wp.array(col, dtype=wp.vec3, device=device),
+                           alive=wp.array(alive, dtype=wp.int32, device=device))
+    mat = material or Material(name="particles", ks=(0.5, 0.5, 0.5), shininess=24.0,
+                               emission=(0.02, 0.0, 0.01))
+    return Frame(0, 0.0, camera or Camera(), lights, {"particles": mat}, points=[pts],
+                 device=wp.get_device(device))
+
+
+LIGHTS = {
+    "ambient": Light(kind=LightKind.AMBIENT, ambient=(0.4, 0.35, 0.3)),
+    "point": Light(kind=LightKind.POINT, position=(1.5, 3.0, 3.0), attenuation=(1.0, 0.1, 0.03)),
+    "directional": Light(kind=LightKind.DIRECTIONAL, direction=(-1.0, -1.0, -0.6),
+                         diffuse=(0.9, 0.8, 0.7)),
+    "spot": Light(kind=LightKind.SPOT, position=(0.0, 4.0, 1.5), direction=(0.0, -1.0, -0.3),
+                  spot_cutoff=0.5, spot_exponent=6.0, attenuation=(1.0, 0.0, 0.02)),
+}
+
+
+def test_context_is_gl33(gl_ctx):
+    assert gl_ctx.version_code >= 330
+
+
+def test_missing_moderngl_names_the_package(monkeypatch):
+    monkeypatch.setitem(sys.modules, "moderngl", None)  # import fails
+    with pytest.raises(GLUnavailable, match="moderngl"):
+        create_context()
+
+
+def test_missing_driver_names_what_to_install():
+    with pytest.raises(GLUnavailable, match="libegl1|EGL"):
+        create_context(backend="no-such-backend")
+
+
+def test_readback_orientation_row0_on_top(gl_ctx):
+    """One white emissive particle in the upper-left of the view lands in the top-left
+    quadrant of the returned image (GL reads rows bottom-up; render() flips them)."""
+    cam = Camera(eye=(0, 0, 5), target=(0, 0, 0), up=(0, 1, 0))
+    pts = PointSetDrawable("p", wp.array([[-1.0, 0.8, 0.0]], dtype=wp.vec3),
+                           wp.array([0.3], dtype=wp.float32), wp.array([[1, 1, 1]], dtype=wp.vec3))
+    mat = Material(name="particles", ka=(0, 0, 0), kd=(0, 0, 0), ks=(0, 0, 0),
+                   emission=(1.0, 1.0, 1.0))
+    fr = Frame(0, 0.0, cam, [], {"particles": mat}, points=[pts], background=(0, 0, 0))
+    img = GLRenderer(W, H, ctx=gl_ctx).render(fr)
+    lit = img[..., 0] > 128
+    ys, xs = np.nonzero(lit)
+    assert lit.sum() > 10
+    assert ys.mean() < H / 2 and xs.mean() < W / 2
+    assert img[..., 3].min() == 255
+    assert np.array_equal(lit, Rasterizer(W, H).render(fr)[..., 0] > 128)
+
+
+def _single_sphere_frame(light, material, *, radius=0.5, eye=(0, 0, 4)):
+    cam = Camera(eye=eye, target=(0, 0, 0), up=(0, 1, 0))
+    pts = PointSetDrawable("p", wp.array([[0.0, 0.0, 0.0]], dtype=wp.vec3),
+                           wp.array([radius], dtype=wp.float32),
+                           wp.array([[0.6, 0.5, 0.4]], dtype=wp.vec3))
+    return Frame(0, 0.0, cam, [light], {"particles": material}, points=[pts], background=(0, 0, 0))
+
+
+@pytest.mark.parametrize("reflection", [Reflection.PHONG, Reflection.BLINN_PHONG])
+def test_probe_headlight_centre(gl_ctx, reflection):
+    """Directional light along the view axis: at the sphere's centre n = l = v, so the pixel
+    is emission + ka La + kd Ld + ks Ls exactly (both reflection models give 1)."""
+    mat = Material(name="particles", ka=(0.1, 0.1, 0.1), ks=(0.3, 0.2, 0.1), shininess=16,
+                   emission=(0.05, 0.0, 0.0), reflection=reflection)
+    light = Light(kind=LightKind.DIRECTIONAL, direction=(0, 0, -1), ambient=(0.2, 0.2, 0.2),
+                  diffuse=(0.5, 0.5, 0.5), specular=(0.4, 0.4, 0.4))
+    img = GLRenderer(W + 1, H + 1, ctx=gl_ctx).render(_single_sphere_frame(light, mat))
+    want = (np.array(mat.emission) + 0.1 * 0.2 + np.array([0.6, 0.5, 0.4]) * 0.5
+            + np.array(mat.ks) * 0.4)
+    got = img[H // 2, W // 2, :3].astype(int)
+    assert np.abs(got - np.floor(srgb(want) * 255 + 0.5)).max() <= 1
+
+
+def test_probe_point_attenuation(gl_ctx):
+    """Point light on the view axis at distance d from the front of the sphere: the centre's
+    diffuse term scales as 1 / (a + b d + c d^2)."""
+    mat = Material(name="particles", ka=(0, 0, 0), ks=(0, 0, 0), emission=(0, 0, 0))
+    r = GLRenderer(W + 1, H + 1, ctx=gl_ctx)
+    vals = []
+    for abc in [(1.0, 0.0, 0.0), (1.0, 0.5, 0.25)]:
+        light = Light(kind=LightKind.POINT, position=(0, 0, 2.5), attenuation=abc,
+                      diffuse=(1, 1, 1))
+        vals.append(r.render_linear(_single_sphere_frame(light, mat))[H // 2, W // 2, 0])
+    d = 2.0  # light at z = 2.5, sphere front at z = 0.5
+    assert vals[0] == pytest.approx(0.6, rel=1e-3)
+    assert vals[1] / vals[0] == pytest.approx(1.0 / (1.0 + 0.5 * d + 0.25 * d * d), rel=1e-3)
+
+
+def test_probe_spot_falloff_and_cutoff(gl_ctx):
+    """Spot on the view axis: the centre gets cos(0)^alpha = 1; a spot aimed away (cone
+    missing the sphere) leaves only emission."""
+    mat = Material(name="particles", ka=(0, 0, 0), ks=(0, 0, 0), emission=(0.1, 0.1, 0.1))
+    r = GLRenderer(W + 1, H + 1, ctx=gl_ctx)
+    on = Light(kind=LightKind.SPOT, position=(0, 0, 3), direction=(0, 0, -1), spot_cutoff=0.3,
+               spot_exponent=20.0)
+    off = Light(kind=LightKind.SPOT, position=(0, 0, 3), direction=(0, 1, 0), spot_cutoff=0.3)
+    c_on = r.render_linear(_single_sphere_frame(on, mat))[H // 2, W // 2, 0]
+    c_off = r.render_linear(_single_sphere_frame(off, mat))[H // 2, W // 2, 0]
+    assert c_on == pytest.approx(0.1 + 0.6, rel=1e-3)
+    assert c_off == pytest.approx(0.1, rel=1e-4)
+    # off-centre: cos^alpha falloff makes the pixel darker than n.l alone would
+    img = r.render_linear(_single_sphere_frame(on, mat))
+    ring = img[H // 2, W // 2 + 6, 0]
+    assert 0.1 < ring < c_on
+
+
+@pytest.mark.parametrize("samples", [1, 2])
+@pytest.mark.parametrize("reflection", [Reflection.PHONG, Reflection.BLINN_PHONG])
+@pytest.mark.parametrize("light", list(LIGHTS))
+def test_points_software_vs_gl(gl_ctx, light, reflection, samples):
+    """Same particle Frame through both renderers: PSNR >= 35 dB, >= 99 % within 4/255."""
+    lights = [LIGHTS["ambient"], LIGHTS[light]] if light != "ambient" else [LIGHTS["ambient"]]
+    mat = Material(name="particles", ks=(0.5, 0.5, 0.5), shininess=24.0,
+                   emission=(0.02, 0.0, 0.01), reflection=reflection)
+    fr = point_frame(lights, material=mat)
+    a = Rasterizer(W, H, samples=samples).render(fr)
+    b = GLRenderer(W, H, samples=samples, ctx=gl_ctx).render(fr)
+    psnr, within = agreement(a, b)
+    assert psnr >= 35.0 and within >= 0.99, (psnr, within)
+    assert (b[..., :3] != a[0, 0, :3]).any(axis=-1).mean() > 0.05  # particles were drawn
+
+
+def test_points_orthographic_software_vs_gl(gl_ctx):
+    cam = Camera(projection="orthographic", ortho_height=3.5)
+    fr = point_frame([LIGHTS["ambient"], LIGHTS["point"]], camera=cam, seed=3)
+    psnr, within = agreement(Rasterizer(W, H, samples=2).render(fr),
+                             GLRenderer(W, H, samples=2, ctx=gl_ctx).render(fr))
+    assert psnr >= 35.0 and within >= 0.99, (psnr, within)
+
+
+def test_geometry_upload_falls_back_to_copy_on_cpu(gl_ctx):
+    r = GLRenderer(W, H, ctx=gl_ctx)
+    r.render(point_frame([LIGHTS["point"]]))
+    assert r.geometry_path()["path"] == COPY
+
+
+def test_blend_factors_map_to_gl_constants():
+    moderngl = pytest.importorskip("moderngl")  # a dependency; importorskip only for the name
+    over = Material(blend=("SRC_ALPHA", "ONE_MINUS_SRC_ALPHA"))
+    assert gl_blend(over) == ((moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA), moderngl.FUNC_ADD)
+    premult = Material(blend=("ONE", "ONE_MINUS_SRC_ALPHA"))
+    assert gl_blend(premult)[0] == (moderngl.ONE, moderngl.ONE_MINUS_SRC_ALPHA)
+    # moderngl's PREMULTIPLIED_ALPHA preset is additive (SRC_ALPHA, ONE): never used for it
+    assert moderngl.PREMULTIPLIED_ALPHA == (moderngl.SRC_ALPHA, moderngl.ONE)
+    assert gl_blend(premult)[0] != moderngl.PREMULTIPLIED_ALPHA
+    for name, value in BLEND_FACTORS.items():
+        assert getattr(moderngl, name) == value
+    assert BLEND_EQUATIONS["max"] == moderngl.MAX and BLEND_EQUATIONS["min"] == moderngl.MIN
+    assert gl_blend(Material()) is None
+    with pytest.raises(ValueError, match="software-only"):
+        gl_blend(Material(blend=("ONE", "ONE"), blend_equation="xor"))
+    with pytest.raises(ValueError, match="unknown blend factor"):
+        gl_blend(Material(blend=("ONE", "HALF")))
+
+
+def test_runner_makes_gl_renderer():
+    from render.runner import make_renderer
+
+    r = make_renderer("gl", 32, 24, 2)
+    assert isinstance(r, GLRenderer) and (r.width, r.height, r.samples) == (32, 24, 2)
+    r.release()
