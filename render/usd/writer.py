@@ -1,50 +1,42 @@
-"""USD export of a run: one stage, time-sampled as frames arrive, saved atomically.
+"""USD export of a run: one stage, time-sampled as frames arrive, saved as it grows.
 
 Frames are copied to the host on the caller's thread (the only sync) and written into the
 stage on a worker thread, so the simulation keeps going while USD serializes. Arrays go
 through ``Vt.*Array.FromNumpy``; nothing loops over particles in Python.
+
+Memory stays bounded for long shots because the root layer is a ``.usdc`` file that is
+saved every ``save_every`` frames: the crate format appends the new samples to the file
+and afterwards reads old samples back lazily from it, so the process keeps about one
+chunk of frames in memory (measured in ``benchmarks/bench_usd.py``; an in-memory stage
+exported at the end grows with the shot). ``.usda`` is rewritten whole on every save and
+kept in memory: use it for small shots.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import queue
 import threading
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
 
 from ..frame import Frame
-from ..io import atomic_path
+from ._convert import mesh_arrays, point_set_arrays
+
+__all__ = ["UsdWriter", "point_set_arrays"]
 
 
 def _pxr():
     try:
-        from pxr import Gf, Sdf, Usd, UsdGeom, Vt
+        from pxr import Sdf, Usd  # noqa: F401
     except ImportError as exc:  # pragma: no cover - usd-core is a dependency
         raise ImportError("USD export needs the 'usd-core' package: pip install usd-core") from exc
-    return Gf, Sdf, Usd, UsdGeom, Vt
+    from . import _author
 
-
-def point_set_arrays(ps) -> dict[str, np.ndarray]:
-    """Host arrays of a point set, compacted to live particles (ids keep identity)."""
-    s = slice(ps.start, ps.start + ps.size)
-    pos = ps.positions.numpy()[s]
-    keep = np.ones(pos.shape[0], bool) if ps.alive is None else ps.alive.numpy()[s] != 0
-    ids = (np.arange(ps.start, ps.start + ps.size) if ps.ids is None else ps.ids.numpy()[s])
-    out = {
-        "points": pos[keep].astype(np.float32),
-        "ids": ids[keep].astype(np.int64),
-        "widths": (2.0 * ps.radii.numpy()[s][keep]).astype(np.float32),
-        "colors": ps.colors.numpy()[s][keep].astype(np.float32),
-    }
-    if ps.velocities is not None:
-        out["velocities"] = ps.velocities.numpy()[s][keep].astype(np.float32)
-    if ps.opacity is not None:
-        out["opacity"] = ps.opacity.numpy()[s][keep].astype(np.float32)
-    for name, arr in ps.attributes.items():
-        out[f"attr:{name}"] = arr.numpy()[s][keep].astype(np.float32)
-    return out
+    return _author
 
 
 class UsdWriter:
@@ -54,39 +46,128 @@ class UsdWriter:
         path: Output ``.usdc`` or ``.usda`` file.
         fps: Frames per second (timeCodesPerSecond and framesPerSecond).
         resume: Open the existing file at ``path`` and keep adding samples.
+        instancer: Which point sets become ``UsdGeom.PointInstancer`` (spheres that keep
+            every slot and hide dead ones through ``invisibleIds``) instead of
+            ``UsdGeom.Points`` (live particles only): ``True`` for all, or an iterable
+            of point-set names. A point set whose material has
+            ``params["usd_instancer"] = True`` is an instancer too.
+        save_every: Save the file every this many frames (bounds memory for ``.usdc``;
+            0 = only on :meth:`save` / :meth:`close`). Default 10 for ``.usdc``, 0 for
+            ``.usda``.
+        aspect: Image width / height, for the camera's horizontal aperture.
+        instancer_threshold: Scene-graph leaves of one symbol above this count go into a
+            PointInstancer instead of one instanceable prim each.
+        queue_frames: Frames in flight between the caller and the writer thread.
+
+    Examples:
+        >>> w = UsdWriter("/tmp/shot.usdc", fps=30)  # doctest: +SKIP
+        >>> w.write(shot.frame()); w.close()         # doctest: +SKIP
     """
 
-    def __init__(self, path: str | os.PathLike, fps: float, *, resume: bool = False):
-        Gf, Sdf, Usd, UsdGeom, Vt = _pxr()
+    def __init__(self, path: str | os.PathLike, fps: float, *, resume: bool = False,
+                 instancer: bool | Iterable[str] = (), save_every: int | None = None,
+                 aspect: float = 16 / 9, instancer_threshold: int = 512,
+                 queue_frames: int = 4):
+        author = _pxr()
+        from pxr import Sdf, Usd
+
         self.path = Path(path)
+        if self.path.suffix not in (".usdc", ".usda", ".usd"):
+            raise ValueError(f"{self.path}: USD output must end in .usdc, .usda or .usd")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
         self.fps = float(fps)
+        self.instancer = instancer if isinstance(instancer, bool) else set(instancer)
+        self.save_every = (0 if self.path.suffix == ".usda" else 10) if save_every is None \
+            else int(save_every)
+        ident = str(self.path.resolve())
         if resume and self.path.exists():
-            self.stage = Usd.Stage.Open(str(self.path))
+            self.stage = Usd.Stage.Open(ident)
+            self._start = int(self.stage.GetStartTimeCode())
+            self._end = int(self.stage.GetEndTimeCode())
         else:
-            self.stage = Usd.Stage.CreateInMemory()
-            UsdGeom.SetStageUpAxis(self.stage, UsdGeom.Tokens.y)
-            UsdGeom.SetStageMetersPerUnit(self.stage, 1.0)
-            self.stage.SetTimeCodesPerSecond(self.fps)
-            self.stage.SetFramesPerSecond(self.fps)
-            world = UsdGeom.Xform.Define(self.stage, "/World")
-            self.stage.SetDefaultPrim(world.GetPrim())
-            self.stage.SetStartTimeCode(0)
-            self.stage.SetEndTimeCode(0)
-        self._end = int(self.stage.GetEndTimeCode())
-        self._q: queue.Queue = queue.Queue(maxsize=4)
+            layer = Sdf.Layer.Find(ident)
+            if layer is not None:  # still open in this process (e.g. a reader): start over
+                layer.Clear()
+            else:
+                self.path.unlink(missing_ok=True)
+                layer = Sdf.Layer.CreateNew(ident)
+            self.stage = Usd.Stage.Open(layer)
+            author.setup_stage(self.stage, self.fps)
+            self._start = self._end = None
+        self._author = author.StageAuthor(self.stage, self.path, aspect=aspect,
+                                          instancer_threshold=instancer_threshold)
+        self._sent_materials: set[str] = set()
+        self._sent_meshes: set[str] = set()
+        self._graph_sent = False
+        self.frames_written = 0
+        self._since_save = 0
+        self._q: queue.Queue = queue.Queue(maxsize=max(1, queue_frames))
         self._error: BaseException | None = None
         self._lock = threading.Lock()
         self._t = threading.Thread(target=self._work, name="kinema-usd-writer", daemon=True)
         self._t.start()
 
     # -- host side ---------------------------------------------------------------------
+    def _is_instanced(self, ps, frame: Frame) -> bool:
+        if self.instancer is True or (self.instancer and ps.name in self.instancer):
+            return True
+        mat = frame.materials.get(ps.material)
+        return bool(mat is not None and mat.params.get("usd_instancer"))
+
+    def payload(self, frame: Frame) -> dict:
+        """Host copies of everything the stage needs from ``frame`` (syncs the device)."""
+        mats = {k: v for k, v in frame.materials.items() if k not in self._sent_materials}
+        self._sent_materials.update(mats)
+        points = []
+        for ps in frame.points:
+            inst = self._is_instanced(ps, frame)
+            points.append((ps.name, "instancer" if inst else "points",
+                           point_set_arrays(ps, compact=not inst), ps.material))
+        graph = None
+        covered: set = set()
+        if frame.graph is not None:
+            graph = self._graph_payload(frame.graph)
+            g = frame.graph
+            covered = {id(p) for p in g.prototypes} | {p.name for p in g.prototypes}
+            with_geom = {g.names[i] for i in np.flatnonzero(np.asarray(g.prototype) >= 0)}
+        meshes = []
+        for m in frame.meshes:
+            # geometry the scene graph already carries (its symbols) is written by the graph
+            if frame.graph is not None and (id(m) in covered or m.name in covered
+                                            or (m.node is not None and m.node in with_geom)):
+                continue
+            first = m.name not in self._sent_meshes
+            self._sent_meshes.add(m.name)
+            mat = frame.materials.get(m.material) or frame.material(m.material)
+            meshes.append((m.name, mesh_arrays(m, geometry=first or m.deforming), m.material,
+                           m.deforming, not mat.cull_backfaces))
+        return {"index": int(frame.index), "materials": mats,
+                "camera": dataclasses.replace(frame.camera) if frame.camera else None,
+                "lights": [dataclasses.replace(li) for li in frame.lights],
+                "points": points, "meshes": meshes, "graph": graph}
+
+    def _graph_payload(self, g) -> dict:
+        n = len(g.names)
+        out = {"names": list(g.names), "parents": np.asarray(g.parents, np.int64).copy(),
+               "prototype": np.asarray(g.prototype, np.int64).copy(),
+               "translate": np.asarray(g.translate, np.float64).reshape(n, 3).copy(),
+               "orient": np.asarray(g.orient, np.float64).reshape(n, 4).copy(),
+               "scale": np.asarray(g.scale, np.float64).reshape(n, 3).copy(),
+               "world": None if g.world is None else np.asarray(g.world, np.float64).copy(),
+               "prototypes": []}
+        if not self._graph_sent:
+            for m in g.prototypes:
+                a = mesh_arrays(m)
+                a.update(name=m.name, material=m.material, double_sided=False)
+                out["prototypes"].append(a)
+            self._graph_sent = True
+        return out
+
     def write(self, frame: Frame) -> None:
         """Queue one frame (host copies are taken now; the stage is written on the worker)."""
         if self._error is not None:
             raise self._error
-        payload = {"index": frame.index,
-                   "points": [(ps.name, point_set_arrays(ps)) for ps in frame.points]}
-        self._q.put(payload)
+        self._q.put(self.payload(frame))
 
     def flush(self) -> None:
         """Wait until every queued frame is in the stage."""
@@ -95,17 +176,27 @@ class UsdWriter:
             raise self._error
 
     def save(self) -> Path:
-        """Flush and write the stage to ``path`` atomically."""
+        """Flush and write the stage to ``path``."""
         self.flush()
-        with self._lock, atomic_path(self.path) as tmp:
-            self.stage.GetRootLayer().Export(str(tmp))
+        with self._lock:
+            self._save_locked()
         return self.path
 
+    def _save_locked(self) -> None:
+        self.stage.GetRootLayer().Save()
+        self._since_save = 0
+
     def close(self) -> Path:
-        path = self.save()
-        self._q.put(None)
-        self._t.join()
-        return path
+        """Save, stop the worker and release the stage; returns the file."""
+        if self._t.is_alive():
+            try:
+                self.save()
+            finally:
+                self._q.put(None)
+                self._t.join()
+        self.stage = None
+        self._author = None
+        return self.path
 
     # -- worker ------------------------------------------------------------------------
     def _work(self) -> None:
@@ -123,39 +214,15 @@ class UsdWriter:
                 self._q.task_done()
 
     def _write_payload(self, item: dict) -> None:
-        Gf, Sdf, Usd, UsdGeom, Vt = _pxr()
-        t = Usd.TimeCode(item["index"])
-        for name, a in item["points"]:
-            path = f"/World/{name}"
-            pts = UsdGeom.Points(self.stage.GetPrimAtPath(path))
-            if not pts:
-                pts = UsdGeom.Points.Define(self.stage, path)
-                UsdGeom.PrimvarsAPI(pts).CreatePrimvar(
-                    "displayColor", Sdf.ValueTypeNames.Color3fArray, UsdGeom.Tokens.vertex)
-            p = a["points"]
-            pts.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(p), t)
-            pts.GetIdsAttr().Set(Vt.Int64Array.FromNumpy(a["ids"]), t)
-            pts.GetWidthsAttr().Set(Vt.FloatArray.FromNumpy(a["widths"]), t)
-            if "velocities" in a:
-                pts.GetVelocitiesAttr().Set(Vt.Vec3fArray.FromNumpy(a["velocities"]), t)
-            pv = UsdGeom.PrimvarsAPI(pts)
-            pv.GetPrimvar("displayColor").Set(Vt.Vec3fArray.FromNumpy(a["colors"]), t)
-            if "opacity" in a:
-                op = pv.GetPrimvar("displayOpacity") or pv.CreatePrimvar(
-                    "displayOpacity", Sdf.ValueTypeNames.FloatArray, UsdGeom.Tokens.vertex)
-                op.Set(Vt.FloatArray.FromNumpy(a["opacity"]), t)
-            for key, arr in a.items():
-                if key.startswith("attr:"):
-                    pname = key[5:]
-                    prim_var = pv.GetPrimvar(pname) or pv.CreatePrimvar(
-                        pname, Sdf.ValueTypeNames.FloatArray, UsdGeom.Tokens.vertex)
-                    prim_var.Set(Vt.FloatArray.FromNumpy(arr), t)
-            if p.shape[0]:
-                r = a["widths"].max() * 0.5
-                lo, hi = p.min(0) - r, p.max(0) + r
-            else:
-                lo = hi = np.zeros(3, np.float32)
-            pts.GetExtentAttr().Set(Vt.Vec3fArray.FromNumpy(np.stack([lo, hi]).astype(np.float32)), t)
-        if item["index"] > self._end:
-            self._end = item["index"]
-            self.stage.SetEndTimeCode(self._end)
+        self._author.write(item)
+        i = item["index"]
+        if self._start is None or i < self._start:
+            self._start = i
+            self.stage.SetStartTimeCode(i)
+        if self._end is None or i > self._end:
+            self._end = i
+            self.stage.SetEndTimeCode(i)
+        self.frames_written += 1
+        self._since_save += 1
+        if self.save_every and self._since_save >= self.save_every:
+            self._save_locked()

@@ -1,0 +1,550 @@
+"""Authoring of Kinema payloads into a USD stage (runs on the writer thread).
+
+Layout of a stage (everything under the default prim ``/World``)::
+
+    /World                      Xform (defaultPrim)
+      Looks/<material>          Material + UsdPreviewSurface (+ UsdUVTexture, primvar reader)
+      Lights/<light>            DistantLight / SphereLight (+ ShapingAPI) / DomeLight (ambient)
+      Camera                    Camera
+      <point set>               Points, or PointInstancer with Prototypes (over) / sphere
+      <mesh>                    Mesh, or PointInstancer of the mesh for instanced meshes
+      Prototypes                class: one prim per scene-graph symbol (mesh inside)
+      Graph/<node>/<child>...   Xforms (translate / orient / scale); geometry of a node is a
+                                child ``geom`` instanceable prim referencing its prototype;
+                                large sets of leaf instances: Graph/<proto>_instances
+                                (PointInstancer)
+
+Values that rarely change (transforms, camera, lights, instancer ids and scales) are
+written only when they change ("held" samples: the old value is repeated on the frame
+before a change so interpolation does not smear it). Big per-frame arrays go straight
+through ``Vt.*Array.FromNumpy``.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade, Vt
+
+from . import _convert as C
+
+_T = Sdf.ValueTypeNames
+_PRIMVAR_TYPES = {  # (dtype kind, components) -> USD array type
+    ("f", 1): _T.FloatArray, ("f", 2): _T.Float2Array, ("f", 3): _T.Float3Array,
+    ("f", 4): _T.Float4Array, ("i", 1): _T.IntArray, ("i", 2): _T.Int2Array,
+    ("i", 3): _T.Int3Array,
+}
+_VT = {("f", 1): Vt.FloatArray, ("f", 2): Vt.Vec2fArray, ("f", 3): Vt.Vec3fArray,
+       ("f", 4): Vt.Vec4fArray, ("i", 1): Vt.IntArray, ("i", 2): Vt.Vec2iArray,
+       ("i", 3): Vt.Vec3iArray}
+
+
+def gf_matrix(m: np.ndarray) -> Gf.Matrix4d:
+    """Kinema column-vector matrix -> USD row-vector Gf.Matrix4d (the transpose)."""
+    return Gf.Matrix4d(*np.asarray(m, np.float64).T.reshape(-1).tolist())
+
+
+def setup_stage(stage: Usd.Stage, fps: float, meters_per_unit: float = 1.0) -> None:
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(stage, meters_per_unit)
+    stage.SetTimeCodesPerSecond(fps)
+    stage.SetFramesPerSecond(fps)
+    world = UsdGeom.Xform.Define(stage, "/World")
+    stage.SetDefaultPrim(world.GetPrim())
+    stage.SetStartTimeCode(0)
+    stage.SetEndTimeCode(0)
+    stage.GetRootLayer().customLayerData = {"creator": "Kinema"}
+
+
+class StageAuthor:
+    """Writes frame payloads into ``stage``; keeps what it needs to write sparsely."""
+
+    def __init__(self, stage: Usd.Stage, usd_path: Path, *, aspect: float = 16 / 9,
+                 instancer_threshold: int = 512):
+        self.stage = stage
+        self.dir = Path(usd_path).parent
+        self.stem = Path(usd_path).stem
+        self.aspect = aspect
+        self.instancer_threshold = instancer_threshold
+        self._last: dict = {}  # attr path -> (cmp value, Vt/Gf value, time written, time seen)
+        self._names: dict[str, str] = {}  # drawable name -> prim path
+        self._materials: dict[str, str] = {}
+        self._graph = None
+        self._prev_t: int | None = None
+        self._lights_done = False
+
+    # -- helpers -----------------------------------------------------------------------
+    def _path_for(self, kind: str, name: str) -> str:
+        key = f"{kind}:{name}"
+        if key not in self._names:
+            base = C.prim_name(name)
+            path, k = f"/World/{base}", 1
+            taken = set(self._names.values()) | {"/World/Looks", "/World/Lights", "/World/Camera",
+                                                 "/World/Graph", "/World/Prototypes"}
+            while path in taken or (self.stage.GetPrimAtPath(path) and kind == "new"):
+                path, k = f"/World/{base}_{k}", k + 1
+            self._names[key] = path
+        return self._names[key]
+
+    def held(self, attr: Usd.Attribute, cmp, value, t: int) -> None:
+        """Set ``value`` at ``t`` only if ``cmp`` differs from the last value written."""
+        key = attr.GetPath()
+        last = self._last.get(key)
+        if last is not None:
+            lcmp, lval, lt_written, lt_seen = last
+            same = (np.array_equal(lcmp, cmp) if isinstance(cmp, np.ndarray) else lcmp == cmp)
+            if same:
+                self._last[key] = (lcmp, lval, lt_written, t)
+                return
+            if lt_seen > lt_written:  # hold the old value up to the frame before the change
+                attr.Set(lval, Usd.TimeCode(lt_seen))
+        attr.Set(value, Usd.TimeCode(t))
+        self._last[key] = (cmp.copy() if isinstance(cmp, np.ndarray) else cmp, value, t, t)
+
+    def _primvar(self, gprim, name: str, arr: np.ndarray, t, interp=UsdGeom.Tokens.vertex):
+        comps = 1 if arr.ndim == 1 else arr.shape[1]
+        kind = "i" if arr.dtype.kind in "iub" else "f"
+        if (kind, comps) not in _PRIMVAR_TYPES:
+            return
+        api = UsdGeom.PrimvarsAPI(gprim)
+        pname = C.prim_name(name)
+        pv = api.GetPrimvar(pname)
+        if not pv:
+            pv = api.CreatePrimvar(pname, _PRIMVAR_TYPES[(kind, comps)], interp)
+        pv.Set(_VT[(kind, comps)].FromNumpy(arr), t)
+
+    def _xform_op(self, xformable, m: np.ndarray, t: int) -> None:
+        ops = xformable.GetOrderedXformOps()
+        op = ops[0] if ops else xformable.AddTransformOp()
+        self.held(op.GetAttr(), np.asarray(m, np.float64), gf_matrix(m), t)
+
+    def _bind(self, prim: Usd.Prim, material: str | None) -> None:
+        path = self._materials.get(material) or self._materials.get("default")
+        if path:
+            UsdShade.MaterialBindingAPI.Apply(prim).Bind(UsdShade.Material.Get(self.stage, path))
+
+    # -- frame -------------------------------------------------------------------------
+    def write(self, item: dict) -> None:
+        t = int(item["index"])
+        for name, mat in item["materials"].items():
+            if name not in self._materials:
+                self.material(name, mat)
+        if item.get("camera") is not None:
+            self.camera(item["camera"], t)
+        self.lights(item["lights"], t)
+        for name, kind, arrays, mat in item["points"]:
+            if kind == "instancer":
+                self.point_instancer(name, arrays, mat, t)
+            else:
+                self.points(name, arrays, mat, t)
+        for name, arrays, mat, deforming, double_sided in item["meshes"]:
+            self.mesh(name, arrays, mat, deforming, double_sided, t)
+        if item.get("graph") is not None:
+            self.graph(item["graph"], t)
+        self._prev_t = t
+
+    # -- look --------------------------------------------------------------------------
+    def material(self, name: str, mat) -> str:
+        stage = self.stage
+        UsdGeom.Scope.Define(stage, "/World/Looks")
+        path = f"/World/Looks/{C.prim_name(name)}"
+        material = UsdShade.Material.Define(stage, path)
+        shader = UsdShade.Shader.Define(stage, f"{path}/PreviewSurface")
+        shader.CreateIdAttr("UsdPreviewSurface")
+        p = C.material_params(mat)
+        shader.CreateInput("diffuseColor", _T.Color3f).Set(Gf.Vec3f(*p["diffuseColor"]))
+        shader.CreateInput("specularColor", _T.Color3f).Set(Gf.Vec3f(*p["specularColor"]))
+        shader.CreateInput("useSpecularWorkflow", _T.Int).Set(p["useSpecularWorkflow"])
+        shader.CreateInput("roughness", _T.Float).Set(p["roughness"])
+        shader.CreateInput("emissiveColor", _T.Color3f).Set(Gf.Vec3f(*p["emissiveColor"]))
+        shader.CreateInput("opacity", _T.Float).Set(p["opacity"])
+        material.CreateSurfaceOutput().ConnectToSource(shader.ConnectableAPI(), "surface")
+        self._textures(path, name, mat, shader)
+        self._materials[name] = path
+        return path
+
+    def _textures(self, path: str, name: str, mat, shader) -> None:
+        slots = {"diffuse": ("diffuseColor", "rgb", _T.Float3),
+                 "normal": ("normal", "rgb", _T.Float3),
+                 "emission": ("emissiveColor", "rgb", _T.Float3),
+                 "roughness": ("roughness", "r", _T.Float),
+                 "opacity": ("opacity", "a", _T.Float)}
+        reader = None
+        for slot, tex in (getattr(mat, "textures", None) or {}).items():
+            if slot not in slots:
+                continue  # height / environment maps have no UsdPreviewSurface input
+            file, image = C.texture_source(tex)
+            if file is None and image is None:
+                continue
+            if file is None:  # procedural texture: bake a PNG beside the USD file
+                file = self._bake(name, slot, image)
+            else:
+                file = Path(file)
+                if not file.is_absolute():
+                    file = (self.dir / file).resolve() if (self.dir / file).exists() else file
+            rel = os.path.relpath(file, self.dir) if Path(file).is_absolute() else str(file)
+            rel = rel.replace(os.sep, "/")
+            if not rel.startswith((".", "/")):
+                rel = "./" + rel
+            if reader is None:
+                reader = UsdShade.Shader.Define(self.stage, f"{path}/stReader")
+                reader.CreateIdAttr("UsdPrimvarReader_float2")
+                reader.CreateInput("varname", _T.String).Set("st")
+            tx = UsdShade.Shader.Define(self.stage, f"{path}/{slot}Texture")
+            tx.CreateIdAttr("UsdUVTexture")
+            tx.CreateInput("file", _T.Asset).Set(Sdf.AssetPath(rel))
+            tx.CreateInput("st", _T.Float2).ConnectToSource(reader.ConnectableAPI(), "result")
+            tx.CreateInput("wrapS", _T.Token).Set("repeat")
+            tx.CreateInput("wrapT", _T.Token).Set("repeat")
+            inp, out, otype = slots[slot]
+            if slot == "normal":  # tangent-space normals stored as 0..1 colors
+                tx.CreateInput("sourceColorSpace", _T.Token).Set("raw")
+                tx.CreateInput("scale", _T.Float4).Set(Gf.Vec4f(2, 2, 2, 1))
+                tx.CreateInput("bias", _T.Float4).Set(Gf.Vec4f(-1, -1, -1, 0))
+            elif slot in ("roughness", "opacity"):
+                tx.CreateInput("sourceColorSpace", _T.Token).Set("raw")
+            else:
+                tx.CreateInput("sourceColorSpace", _T.Token).Set("sRGB")
+            tx.CreateOutput(out, otype)
+            shader.GetInput(inp) or shader.CreateInput(inp, otype)
+            (shader.GetInput(inp) or shader.CreateInput(inp, otype)).ConnectToSource(
+                tx.ConnectableAPI(), out)
+
+    def _bake(self, name: str, slot: str, image: np.ndarray) -> Path:
+        from ..io import write_png
+
+        img = np.asarray(image)
+        if img.ndim == 2:
+            img = img[:, :, None].repeat(3, axis=2)
+        if img.dtype != np.uint8:  # linear floats in [0, 1]
+            img = (np.clip(img, 0, 1) * 255 + 0.5).astype(np.uint8)
+        out = self.dir / f"{self.stem}_textures" / f"{C.prim_name(name)}_{slot}.png"
+        out.parent.mkdir(parents=True, exist_ok=True)
+        return write_png(out, img[:, :, :4] if img.shape[2] >= 3 else img[:, :, :1].repeat(3, 2))
+
+    def camera(self, cam, t: int) -> None:
+        p = C.camera_params(cam, self.aspect)
+        ucam = UsdGeom.Camera(self.stage.GetPrimAtPath("/World/Camera"))
+        if not ucam:
+            ucam = UsdGeom.Camera.Define(self.stage, "/World/Camera")
+        self._xform_op(ucam, p["xform"], t)
+        self.held(ucam.GetFocalLengthAttr(), p["focal_length"], float(p["focal_length"]), t)
+        self.held(ucam.GetVerticalApertureAttr(), p["vertical_aperture"],
+                  float(p["vertical_aperture"]), t)
+        self.held(ucam.GetHorizontalApertureAttr(), p["horizontal_aperture"],
+                  float(p["horizontal_aperture"]), t)
+        self.held(ucam.GetClippingRangeAttr(), p["clipping"], Gf.Vec2f(*p["clipping"]), t)
+        self.held(ucam.GetProjectionAttr(), p["projection"], p["projection"], t)
+
+    def lights(self, lights: list, t: int) -> None:
+        if not lights:
+            return
+        UsdGeom.Xform.Define(self.stage, "/World/Lights")
+        used: set[str] = set()
+        for li in lights:
+            base = C.prim_name(li.name)
+            name, k = base, 1
+            while name in used:
+                name, k = f"{base}_{k}", k + 1
+            used.add(name)
+            path = f"/World/Lights/{name}"
+            p = C.light_params(li)
+            if p["type"] == "dome":
+                light = UsdLux.DomeLight.Define(self.stage, path)
+            elif p["type"] == "distant":
+                light = UsdLux.DistantLight.Define(self.stage, path)
+            else:
+                light = UsdLux.SphereLight.Define(self.stage, path)
+                if not light.GetTreatAsPointAttr().HasAuthoredValue():
+                    light.CreateTreatAsPointAttr(True)
+                    light.CreateRadiusAttr(0.0)
+            self.held(light.CreateColorAttr(), p["color"], Gf.Vec3f(*p["color"]), t)
+            self.held(light.CreateIntensityAttr(), p["intensity"], float(p["intensity"]), t)
+            if "xform" in p:
+                self._xform_op(light, p["xform"], t)
+            if "cone_angle" in p:
+                sh = UsdLux.ShapingAPI.Apply(light.GetPrim())
+                self.held(sh.CreateShapingConeAngleAttr(), p["cone_angle"],
+                          float(p["cone_angle"]), t)
+                self.held(sh.CreateShapingFocusAttr(), p["focus"], float(p["focus"]), t)
+                self.held(sh.CreateShapingConeSoftnessAttr(), p["softness"],
+                          float(p["softness"]), t)
+
+    # -- geometry ----------------------------------------------------------------------
+    def points(self, name: str, a: dict, material: str, t: int) -> None:
+        path = self._path_for("points", name)
+        pts = UsdGeom.Points(self.stage.GetPrimAtPath(path))
+        tc = Usd.TimeCode(t)
+        if not pts:
+            pts = UsdGeom.Points.Define(self.stage, path)
+            pts.SetWidthsInterpolation(UsdGeom.Tokens.vertex)
+            self._bind(pts.GetPrim(), material)
+        p = a["points"]
+        pts.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(p), tc)
+        pts.CreateIdsAttr().Set(Vt.Int64Array.FromNumpy(a["ids"]), tc)
+        pts.CreateWidthsAttr().Set(Vt.FloatArray.FromNumpy(a["widths"]), tc)
+        if "velocities" in a:
+            pts.CreateVelocitiesAttr().Set(Vt.Vec3fArray.FromNumpy(a["velocities"]), tc)
+        self._primvar(pts, "displayColor", a["colors"], tc)
+        if "opacity" in a:
+            self._primvar(pts, "displayOpacity", a["opacity"], tc)
+        for key, arr in a["attrs"].items():
+            self._primvar(pts, key, arr, tc)
+        pad = 0.5 * float(a["widths"].max()) if a["widths"].size else 0.0
+        pts.CreateExtentAttr().Set(Vt.Vec3fArray.FromNumpy(C.points_extent(p, pad)), tc)
+
+    def _instancer(self, path: str) -> tuple[UsdGeom.PointInstancer, str]:
+        inst = UsdGeom.PointInstancer.Define(self.stage, path)
+        protos = self.stage.OverridePrim(f"{path}/Prototypes")  # 'over': not traversed
+        return inst, protos.GetPath().pathString
+
+    def point_instancer(self, name: str, a: dict, material: str, t: int) -> None:
+        path = self._path_for("instancer", name)
+        inst = UsdGeom.PointInstancer(self.stage.GetPrimAtPath(path))
+        tc = Usd.TimeCode(t)
+        if not inst:
+            inst, protos = self._instancer(path)
+            sphere = UsdGeom.Sphere.Define(self.stage, f"{protos}/sphere")
+            sphere.CreateRadiusAttr(1.0)
+            sphere.CreateExtentAttr([(-1, -1, -1), (1, 1, 1)])
+            self._bind(sphere.GetPrim(), material)
+            inst.CreatePrototypesRel().SetTargets([sphere.GetPath()])
+        p = a["points"]
+        n = p.shape[0]
+        self.held(inst.CreateProtoIndicesAttr(), n, Vt.IntArray.FromNumpy(np.zeros(n, np.int32)), t)
+        inst.CreatePositionsAttr().Set(Vt.Vec3fArray.FromNumpy(p), tc)
+        q = a["attrs"].pop("orientation", None)
+        if q is None or q.ndim != 2 or q.shape[1] != 4:
+            q = np.zeros((n, 4), np.float32)
+            q[:, 3] = 1.0
+            self.held(inst.CreateOrientationsAttr(), ("identity", n),
+                      Vt.QuathArray.FromNumpy(q.astype(np.float16)), t)
+        else:
+            q = q / np.maximum(np.linalg.norm(q, axis=1, keepdims=True), 1e-30)
+            inst.CreateOrientationsAttr().Set(Vt.QuathArray.FromNumpy(q.astype(np.float16)), tc)
+        r = 0.5 * a["widths"]
+        scales = np.repeat(r[:, None], 3, axis=1)
+        self.held(inst.CreateScalesAttr(), scales, Vt.Vec3fArray.FromNumpy(scales), t)
+        self.held(inst.CreateIdsAttr(), a["ids"], Vt.Int64Array.FromNumpy(a["ids"]), t)
+        inst.CreateInvisibleIdsAttr().Set(Vt.Int64Array.FromNumpy(a["invisible"]), tc)
+        if "velocities" in a:
+            inst.CreateVelocitiesAttr().Set(Vt.Vec3fArray.FromNumpy(a["velocities"]), tc)
+        w = a["attrs"].pop("angular_velocity", None)
+        if w is not None and w.ndim == 2 and w.shape[1] == 3:  # rad/s -> degrees/s
+            inst.CreateAngularVelocitiesAttr().Set(
+                Vt.Vec3fArray.FromNumpy(np.degrees(w).astype(np.float32)), tc)
+        self._primvar(inst, "displayColor", a["colors"], tc)
+        if "opacity" in a:
+            self._primvar(inst, "displayOpacity", a["opacity"], tc)
+        for key, arr in a["attrs"].items():
+            self._primvar(inst, key, arr, tc)
+        invisible = np.isin(a["ids"], a["invisible"])
+        pad = float(r.max()) if r.size else 0.0
+        inst.CreateExtentAttr().Set(Vt.Vec3fArray.FromNumpy(C.points_extent(p[~invisible], pad)), tc)
+
+    def _mesh_geometry(self, mesh: UsdGeom.Mesh, a: dict, tc, first: bool, double_sided):
+        p = a["points"]
+        if first:
+            idx = a["indices"]
+            mesh.CreateFaceVertexCountsAttr().Set(
+                Vt.IntArray.FromNumpy(np.full(idx.size // 3, 3, np.int32)))
+            mesh.CreateFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(idx))
+            mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+            mesh.CreateDoubleSidedAttr(bool(double_sided))
+        mesh.CreatePointsAttr().Set(Vt.Vec3fArray.FromNumpy(p), tc)
+        mesh.CreateExtentAttr().Set(Vt.Vec3fArray.FromNumpy(C.points_extent(p)), tc)
+        if "normals" in a:
+            mesh.CreateNormalsAttr().Set(Vt.Vec3fArray.FromNumpy(a["normals"]), tc)
+            if first:
+                mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+        if "uvs" in a:
+            api = UsdGeom.PrimvarsAPI(mesh)
+            st = api.GetPrimvar("st") or api.CreatePrimvar("st", _T.TexCoord2fArray,
+                                                           UsdGeom.Tokens.vertex)
+            st.Set(Vt.Vec2fArray.FromNumpy(a["uvs"]), tc)
+        if "colors" in a:
+            self._primvar(mesh, "displayColor", a["colors"], tc)
+
+    def mesh(self, name: str, a: dict, material: str, deforming: bool, double_sided: bool,
+             t: int) -> None:
+        instanced = "instances" in a
+        path = self._path_for("mesh", name)
+        prim = self.stage.GetPrimAtPath(path)
+        first = not prim
+        tc = Usd.TimeCode(t) if deforming else Usd.TimeCode.Default()
+        if instanced:
+            if first:
+                inst, protos = self._instancer(path)
+                mesh = UsdGeom.Mesh.Define(self.stage, f"{protos}/mesh")
+                inst.CreatePrototypesRel().SetTargets([mesh.GetPath()])
+                self._bind(mesh.GetPrim(), material)
+            inst = UsdGeom.PointInstancer(self.stage.GetPrimAtPath(path))
+            mesh = UsdGeom.Mesh(self.stage.GetPrimAtPath(f"{path}/Prototypes/mesh"))
+            if "points" in a:
+                self._mesh_geometry(mesh, a, tc, first, double_sided)
+            self._xform_op(inst, a["world"], t)
+            m = a["instances"]
+            pos, q, s = C.decompose(m)
+            n = len(m)
+            self.held(inst.CreateProtoIndicesAttr(), n,
+                      Vt.IntArray.FromNumpy(np.zeros(n, np.int32)), t)
+            self.held(inst.CreatePositionsAttr(), pos.astype(np.float32),
+                      Vt.Vec3fArray.FromNumpy(pos.astype(np.float32)), t)
+            self.held(inst.CreateOrientationsAttr(), q.astype(np.float16),
+                      Vt.QuathArray.FromNumpy(q.astype(np.float16)), t)
+            self.held(inst.CreateScalesAttr(), s.astype(np.float32),
+                      Vt.Vec3fArray.FromNumpy(s.astype(np.float32)), t)
+            return
+        if first:
+            mesh = UsdGeom.Mesh.Define(self.stage, path)
+            self._bind(mesh.GetPrim(), material)
+        mesh = UsdGeom.Mesh(self.stage.GetPrimAtPath(path))
+        if "points" in a:
+            self._mesh_geometry(mesh, a, tc, first, double_sided)
+        self._xform_op(mesh, a["world"], t)
+
+    # -- scene graph -------------------------------------------------------------------
+    def graph(self, g: dict, t: int) -> None:
+        if self._graph is None:
+            self._graph = _GraphAuthor(self, g)
+        self._graph.write(g, t)
+
+
+class _GraphAuthor:
+    """Hierarchy + symbol-instance table of a SceneGraphRef.
+
+    Nodes become Xforms with translate / orient / scale ops. A node with geometry gets a
+    child ``geom``: an instanceable prim referencing ``/World/Prototypes/<symbol>``, so
+    USD shares one prototype among all uses (the car's four wheels). Leaf nodes of a
+    symbol used more than ``instancer_threshold`` times go into one PointInstancer
+    ``/World/Graph/<symbol>_instances`` instead (a forest's branches), positioned by
+    their world matrices.
+    """
+
+    def __init__(self, author: StageAuthor, g: dict):
+        self.a = author
+        stage = author.stage
+        names, parents, proto = g["names"], np.asarray(g["parents"]), np.asarray(g["prototype"])
+        n = len(names)
+        self.n = n
+        children = np.bincount(parents[parents >= 0], minlength=n) if n else np.zeros(0, int)
+        leaf = children == 0
+        self.pi_nodes: dict[int, np.ndarray] = {}
+        for k in range(len(g["prototypes"])):
+            idx = np.flatnonzero((proto == k) & leaf)
+            if len(idx) > author.instancer_threshold:
+                self.pi_nodes[k] = idx
+        in_pi = np.zeros(n, bool)
+        for idx in self.pi_nodes.values():
+            in_pi[idx] = True
+        self.xf_nodes = np.flatnonzero(~in_pi)
+        UsdGeom.Xform.Define(stage, "/World/Graph")
+        # prototypes (symbol table) as a class: abstract, never traversed or drawn alone
+        stage.CreateClassPrim("/World/Prototypes")
+        self.proto_paths = []
+        used: set[str] = set()
+        for k, m in enumerate(g["prototypes"]):
+            base = C.prim_name(m["name"])
+            nm, j = base, 1
+            while nm in used:
+                nm, j = f"{base}_{j}", j + 1
+            used.add(nm)
+            ppath = f"/World/Prototypes/{nm}"
+            UsdGeom.Xform.Define(stage, ppath)
+            mesh = UsdGeom.Mesh.Define(stage, f"{ppath}/mesh")
+            author._mesh_geometry(mesh, m, Usd.TimeCode.Default(), True, m["double_sided"])
+            self.proto_paths.append((ppath, m["material"]))
+        # node prims, parents first
+        self.paths: list[str | None] = [None] * n
+        siblings: dict[str, set] = {}
+        for i in self.xf_nodes:
+            parent = "/World/Graph" if parents[i] < 0 else self.paths[parents[i]]
+            base = C.prim_name(names[i])
+            taken = siblings.setdefault(parent, {"geom"} if parent != "/World/Graph" else set())
+            nm, j = base, 1
+            while nm in taken:
+                nm, j = f"{base}_{j}", j + 1
+            taken.add(nm)
+            path = f"{parent}/{nm}"
+            self.paths[i] = path
+            xf = UsdGeom.Xform.Define(stage, path)
+            xf.AddTranslateOp()
+            xf.AddOrientOp()
+            xf.AddScaleOp()
+            if proto[i] >= 0:
+                geom = UsdGeom.Xform.Define(stage, f"{path}/geom")
+                ppath, mat = self.proto_paths[proto[i]]
+                geom.GetPrim().GetReferences().AddInternalReference(ppath)
+                geom.GetPrim().SetInstanceable(True)
+                author._bind(geom.GetPrim(), mat)  # bound on the instance: inherited inside
+        self.instancers = {}
+        for k, idx in self.pi_nodes.items():
+            ppath, mat = self.proto_paths[k]
+            path = f"/World/Graph/{C.prim_name(g['prototypes'][k]['name'])}_instances"
+            inst, protos = author._instancer(path)
+            proto_prim = UsdGeom.Xform.Define(stage, f"{protos}/{ppath.rsplit('/', 1)[1]}")
+            proto_prim.GetPrim().GetReferences().AddInternalReference(ppath)
+            author._bind(proto_prim.GetPrim(), mat)
+            inst.CreatePrototypesRel().SetTargets([proto_prim.GetPath()])
+            self.instancers[k] = inst
+        self.last = None  # (T, Q, S) written
+        self.written_t = np.full(n, -1, np.int64)
+        self.seen_t = np.full(n, -1, np.int64)
+
+    def write(self, g: dict, t: int) -> None:
+        stage = self.a.stage
+        T = np.asarray(g["translate"], np.float64)
+        Q = np.asarray(g["orient"], np.float64)
+        S = np.asarray(g["scale"], np.float64)
+        if self.last is None:
+            changed = np.ones(self.n, bool)
+        else:
+            lT, lQ, lS = self.last
+            changed = ((T != lT).any(1) | (Q != lQ).any(1) | (S != lS).any(1))
+        idx = self.xf_nodes[changed[self.xf_nodes]]
+        for i in idx:
+            prim = stage.GetPrimAtPath(self.paths[i])
+            xf = UsdGeom.Xformable(prim)
+            ops = xf.GetOrderedXformOps()
+            if self.last is not None and self.seen_t[i] > self.written_t[i]:
+                self._set_ops(ops, self.last, i, Usd.TimeCode(int(self.seen_t[i])))
+            self._set_ops(ops, (T, Q, S), i, Usd.TimeCode(t))
+            self.written_t[i] = t
+        self.seen_t[:] = t
+        self.last = (T.copy(), Q.copy(), S.copy())
+        if self.instancers:
+            world = C.graph_world(_Ref(g))
+            for k, inst in self.instancers.items():
+                nodes = self.pi_nodes[k]
+                pos, q, s = C.decompose(world[nodes])
+                n = len(nodes)
+                a = self.a
+                a.held(inst.CreateProtoIndicesAttr(), n,
+                       Vt.IntArray.FromNumpy(np.zeros(n, np.int32)), t)
+                a.held(inst.CreateIdsAttr(), nodes.astype(np.int64),
+                       Vt.Int64Array.FromNumpy(nodes.astype(np.int64)), t)
+                a.held(inst.CreatePositionsAttr(), pos.astype(np.float32),
+                       Vt.Vec3fArray.FromNumpy(pos.astype(np.float32)), t)
+                a.held(inst.CreateOrientationsAttr(), q.astype(np.float16),
+                       Vt.QuathArray.FromNumpy(q.astype(np.float16)), t)
+                a.held(inst.CreateScalesAttr(), s.astype(np.float32),
+                       Vt.Vec3fArray.FromNumpy(s.astype(np.float32)), t)
+
+    @staticmethod
+    def _set_ops(ops, trs, i: int, tc) -> None:
+        T, Q, S = trs
+        x, y, z, w = (float(v) for v in Q[i])
+        ops[0].Set(Gf.Vec3d(*T[i].tolist()), tc)
+        ops[1].Set(Gf.Quatf(w, x, y, z), tc)
+        ops[2].Set(Gf.Vec3f(*S[i].tolist()), tc)
+
+
+class _Ref:
+    """Duck-typed SceneGraphRef over a payload dict (for graph_world)."""
+
+    def __init__(self, g: dict):
+        self.world = g.get("world")
+        self.translate, self.orient, self.scale = g["translate"], g["orient"], g["scale"]
+        self.parents = g["parents"]

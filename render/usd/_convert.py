@@ -1,0 +1,313 @@
+"""Host-side conversions from Frame data to the arrays and numbers USD wants (no pxr here).
+
+Everything is vectorized NumPy: nothing loops over particles, vertices or instances. The
+USD authoring code (``_author.py``) only hands these arrays to ``Vt.*Array.FromNumpy``.
+
+Matrix convention: Kinema matrices act on column vectors (p' = M p); USD's ``Gf.Matrix4d``
+acts on row vectors (p' = p M), so a Kinema matrix goes to USD transposed.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+import numpy as np
+
+from ..frame import Camera, Light, LightKind, Material, MeshDrawable, PointSetDrawable
+
+_IDENT = re.compile(r"[^A-Za-z0-9_]")
+
+#: Vertical aperture of exported cameras [tenths of a scene unit, USD convention]. Only
+#: the ratio with the focal length matters for the field of view.
+VERTICAL_APERTURE = 24.0
+
+
+def prim_name(name: str) -> str:
+    """An ASCII USD prim name (identifier) for ``name``: invalid characters become ``_``."""
+    out = _IDENT.sub("_", name.encode("ascii", "replace").decode("ascii")) or "_"
+    return "_" + out if out[0].isdigit() else out
+
+
+def roughness_from_shininess(beta: float) -> float:
+    """UsdPreviewSurface roughness for a Phong / Blinn-Phong exponent ``beta``.
+
+    Uses the Beckmann-Blinn correspondence alpha^2 = 2 / (beta + 2) with roughness =
+    sqrt(alpha) (the perceptual roughness of UsdPreviewSurface), i.e.
+    roughness = (2 / (beta + 2)) ** 0.25: beta = 0 gives 1 (matte), beta = 32 gives 0.49,
+    beta = 1000 gives 0.21.
+    """
+    return float((2.0 / (max(float(beta), 0.0) + 2.0)) ** 0.25)
+
+
+# -- quaternions and matrices ------------------------------------------------------------
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """(N, 4) unit quaternions (x, y, z, w) -> (N, 3, 3) rotation matrices."""
+    q = np.asarray(q, np.float64)
+    q = q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), 1e-30)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    r = np.empty(q.shape[:-1] + (3, 3))
+    r[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    r[..., 0, 1] = 2 * (x * y - z * w)
+    r[..., 0, 2] = 2 * (x * z + y * w)
+    r[..., 1, 0] = 2 * (x * y + z * w)
+    r[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    r[..., 1, 2] = 2 * (y * z - x * w)
+    r[..., 2, 0] = 2 * (x * z - y * w)
+    r[..., 2, 1] = 2 * (y * z + x * w)
+    r[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return r
+
+
+def matrix_to_quat(r: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotation matrices -> (N, 4) unit quaternions (x, y, z, w), w >= 0.
+
+    Shepperd's method: each row picks the largest of the four squared components, so the
+    division is always by a number >= 1/2.
+    """
+    r = np.asarray(r, np.float64).reshape(-1, 3, 3)
+    t = np.stack([1 + r[:, 0, 0] - r[:, 1, 1] - r[:, 2, 2],
+                  1 - r[:, 0, 0] + r[:, 1, 1] - r[:, 2, 2],
+                  1 - r[:, 0, 0] - r[:, 1, 1] + r[:, 2, 2],
+                  1 + r[:, 0, 0] + r[:, 1, 1] + r[:, 2, 2]], axis=1)  # 4 x^2, 4 y^2, 4 z^2, 4 w^2
+    k = np.argmax(t, axis=1)
+    s = 2.0 * np.sqrt(np.maximum(t[np.arange(len(r)), k], 1e-30))
+    q = np.empty((len(r), 4))
+    d = {  # component k = s / 4, the others from the off-diagonal sums / differences over s
+        0: (s / 4, (r[:, 0, 1] + r[:, 1, 0]) / s, (r[:, 0, 2] + r[:, 2, 0]) / s,
+            (r[:, 2, 1] - r[:, 1, 2]) / s),
+        1: ((r[:, 0, 1] + r[:, 1, 0]) / s, s / 4, (r[:, 1, 2] + r[:, 2, 1]) / s,
+            (r[:, 0, 2] - r[:, 2, 0]) / s),
+        2: ((r[:, 0, 2] + r[:, 2, 0]) / s, (r[:, 1, 2] + r[:, 2, 1]) / s, s / 4,
+            (r[:, 1, 0] - r[:, 0, 1]) / s),
+        3: ((r[:, 2, 1] - r[:, 1, 2]) / s, (r[:, 0, 2] - r[:, 2, 0]) / s,
+            (r[:, 1, 0] - r[:, 0, 1]) / s, s / 4),
+    }
+    for c, comps in d.items():
+        m = k == c
+        if m.any():
+            q[m] = np.stack([a[m] for a in comps], axis=1)
+    q *= np.where(q[:, 3:4] < 0, -1.0, 1.0)
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def trs_matrices(t: np.ndarray, q: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """(N, 4, 4) local matrices M = T R S (column vectors) from translate, orient, scale."""
+    n = len(t)
+    m = np.zeros((n, 4, 4))
+    m[:, :3, :3] = quat_to_matrix(q) * np.asarray(s, np.float64)[:, None, :]
+    m[:, :3, 3] = t
+    m[:, 3, 3] = 1.0
+    return m
+
+
+def decompose(m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(N, 4, 4) affine matrices -> positions (N, 3), orientations (N, 4 xyzw), scales (N, 3).
+
+    Exact for T R S products with positive scales; a sheared matrix (non-uniform parent
+    scale under a rotation) loses its shear.
+    """
+    m = np.asarray(m, np.float64).reshape(-1, 4, 4)
+    a = m[:, :3, :3]
+    scale = np.linalg.norm(a, axis=1)  # column norms
+    rot = a / np.maximum(scale[:, None, :], 1e-30)
+    flip = np.linalg.det(rot) < 0  # a mirror: put it in the x scale
+    scale[flip, 0] *= -1
+    rot[flip, :, 0] *= -1
+    return m[:, :3, 3].copy(), matrix_to_quat(rot), scale
+
+
+def graph_depths(parents: np.ndarray) -> np.ndarray:
+    """Depth of every node (roots 0), vectorized per level."""
+    parents = np.asarray(parents, np.int64)
+    depth = np.zeros(len(parents), np.int64)
+    for _ in range(len(parents) + 1):
+        new = np.where(parents >= 0, depth[np.maximum(parents, 0)] + 1, 0)
+        if np.array_equal(new, depth):
+            return depth
+        depth = new
+    raise ValueError("scene graph parents contain a cycle")
+
+
+def graph_world(graph) -> np.ndarray:
+    """(N, 4, 4) world matrices of a SceneGraphRef (``graph.world`` if given)."""
+    if graph.world is not None:
+        return np.asarray(graph.world, np.float64)
+    local = trs_matrices(graph.translate, graph.orient, graph.scale)
+    parents = np.asarray(graph.parents, np.int64)
+    depth = graph_depths(parents)
+    world = local.copy()
+    for d in range(1, int(depth.max(initial=0)) + 1):
+        idx = np.nonzero(depth == d)[0]
+        world[idx] = world[parents[idx]] @ local[idx]
+    return world
+
+
+# -- drawables ---------------------------------------------------------------------------
+def _np(a):
+    return None if a is None else (a.numpy() if hasattr(a, "numpy") else np.asarray(a))
+
+
+def point_set_arrays(ps: PointSetDrawable, *, compact: bool = True) -> dict[str, np.ndarray]:
+    """Host arrays of a point set.
+
+    With ``compact`` (``UsdGeom.Points``) only live particles are kept and ``ids`` keeps
+    their identity; without it (``PointInstancer``) every slot is kept and ``invisible``
+    holds the ids of dead slots.
+    """
+    s = slice(ps.start, ps.start + ps.size)
+    pos = _np(ps.positions)[s]
+    n = pos.shape[0]
+    alive = np.ones(n, bool) if ps.alive is None else _np(ps.alive)[s] != 0
+    keep = alive if compact else slice(None)
+    ids = np.arange(ps.start, ps.start + n) if ps.ids is None else _np(ps.ids)[s]
+    radii = _np(ps.radii)
+    radii = np.broadcast_to(radii, (ps.start + n,))[s] if radii.ndim == 0 else radii[s]
+    out = {
+        "points": np.ascontiguousarray(pos[keep], np.float32),
+        "ids": np.ascontiguousarray(ids[keep], np.int64),
+        "widths": np.ascontiguousarray(2.0 * radii[keep], np.float32),
+        "colors": np.ascontiguousarray(_np(ps.colors)[s][keep], np.float32),
+    }
+    if not compact:
+        out["invisible"] = np.ascontiguousarray(ids[~alive], np.int64)
+    if ps.velocities is not None:
+        out["velocities"] = np.ascontiguousarray(_np(ps.velocities)[s][keep], np.float32)
+    if ps.opacity is not None:
+        out["opacity"] = np.ascontiguousarray(_np(ps.opacity)[s][keep], np.float32)
+    attrs = {}
+    for name, arr in ps.attributes.items():
+        a = _np(arr)
+        if a is None or a.ndim == 0 or a.shape[0] < ps.start + n:
+            continue  # per-group constants or foreign sizes are not per-point data
+        a = a[s][keep]
+        attrs[name] = np.ascontiguousarray(a, np.int32 if a.dtype.kind in "iub" else np.float32)
+    if "age" in attrs and "lifetime" in attrs:
+        life = attrs["lifetime"].astype(np.float32)
+        attrs["normalizedAge"] = np.clip(attrs["age"] / np.maximum(life, 1e-12), 0, 1).astype(
+            np.float32)
+    out["attrs"] = attrs
+    return out
+
+
+def points_extent(points: np.ndarray, pad: float | np.ndarray = 0.0) -> np.ndarray:
+    """(2, 3) float32 extent of points grown by ``pad`` (zeros when empty)."""
+    if points.shape[0] == 0:
+        return np.zeros((2, 3), np.float32)
+    return np.stack([points.min(0) - pad, points.max(0) + pad]).astype(np.float32)
+
+
+def mesh_arrays(m: MeshDrawable, *, geometry: bool = True) -> dict[str, np.ndarray]:
+    """Host arrays of a mesh: topology, points, normals, uvs, colors, world, instances."""
+    out: dict[str, np.ndarray] = {"world": np.asarray(m.world, np.float64)}
+    if geometry:
+        out["points"] = np.ascontiguousarray(_np(m.points), np.float32).reshape(-1, 3)
+        idx = np.ascontiguousarray(_np(m.indices), np.int32).reshape(-1)
+        if idx.size % 3:
+            raise ValueError(f"mesh '{m.name}': indices length {idx.size} is not a multiple of 3")
+        out["indices"] = idx
+        for key in ("normals", "uvs", "colors"):
+            a = _np(getattr(m, key))
+            if a is not None:
+                out[key] = np.ascontiguousarray(a, np.float32).reshape(
+                    -1, 2 if key == "uvs" else 3)
+    if m.instances is not None:
+        out["instances"] = np.asarray(_np(m.instances), np.float64).reshape(-1, 4, 4)
+    return out
+
+
+# -- look ---------------------------------------------------------------------------------
+def camera_params(cam: Camera, aspect: float) -> dict:
+    """USD camera attributes of a Kinema camera (camera-to-world as a column-vector matrix)."""
+    from ..camera import look_at
+
+    xf = np.linalg.inv(look_at(cam.eye, cam.target, cam.up))
+    out = {"xform": xf, "clipping": (float(cam.near), float(cam.far)),
+           "vertical_aperture": VERTICAL_APERTURE,
+           "horizontal_aperture": VERTICAL_APERTURE * aspect}
+    if cam.projection == "orthographic":
+        out["projection"] = "orthographic"
+        # orthographic apertures are the view size in tenths of a scene unit
+        out["vertical_aperture"] = 10.0 * cam.ortho_height
+        out["horizontal_aperture"] = 10.0 * cam.ortho_height * aspect
+        out["focal_length"] = 50.0
+    else:
+        out["projection"] = "perspective"
+        out["focal_length"] = VERTICAL_APERTURE / (2.0 * math.tan(cam.fov_y / 2.0))
+    return out
+
+
+def color_intensity(rgb) -> tuple[tuple[float, float, float], float]:
+    """Split an RGB radiance into a normalized color and an intensity (its max channel)."""
+    c = np.asarray(rgb, np.float64)
+    m = float(c.max())
+    return ((1.0, 1.0, 1.0), 0.0) if m <= 0 else (tuple(float(v) for v in c / m), m)
+
+
+def aim_matrix(position, direction) -> np.ndarray:
+    """Column-vector matrix placing a light at ``position`` with local -Z along ``direction``."""
+    d = np.asarray(direction, np.float64)
+    d = d / max(np.linalg.norm(d), 1e-30)
+    z = -d
+    up = np.array([0.0, 1.0, 0.0]) if abs(z[1]) < 0.99 else np.array([1.0, 0.0, 0.0])
+    x = np.cross(up, z)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    m = np.eye(4)
+    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = x, y, z, position
+    return m
+
+
+def light_params(li: Light) -> dict:
+    """UsdLux type and attributes of a Kinema light (see docs/usd.md for the mapping)."""
+    if li.kind == LightKind.AMBIENT:
+        color, inten = color_intensity(li.ambient)
+        return {"type": "dome", "color": color, "intensity": inten}
+    color, inten = color_intensity(li.diffuse)
+    if li.kind == LightKind.DIRECTIONAL:
+        return {"type": "distant", "color": color, "intensity": inten,
+                "xform": aim_matrix((0.0, 0.0, 0.0), li.direction)}
+    out = {"type": "sphere", "color": color, "intensity": inten,
+           "xform": aim_matrix(li.position, li.direction if li.kind == LightKind.SPOT
+                               else (0.0, -1.0, 0.0))}
+    if li.kind == LightKind.SPOT:
+        out["cone_angle"] = math.degrees(li.spot_cutoff)
+        out["focus"] = float(li.spot_exponent)  # UsdLux: "off-axis cosine power exponent"
+        out["softness"] = 0.0
+    return out
+
+
+def material_params(mat: Material) -> dict:
+    """UsdPreviewSurface inputs of a Kinema material."""
+    return {
+        "diffuseColor": tuple(float(v) for v in mat.kd),
+        "specularColor": tuple(float(v) for v in mat.ks),
+        "useSpecularWorkflow": 1,
+        "roughness": roughness_from_shininess(mat.shininess),
+        "emissiveColor": tuple(float(v) for v in mat.emission),
+        "opacity": float(mat.alpha),
+    }
+
+
+def texture_source(tex) -> tuple[str | None, np.ndarray | None]:
+    """(file path, image array) of a texture description; one of them is None.
+
+    Accepts a path, an (H, W, C) array, or an object with ``path`` / ``file`` /
+    ``filename`` or ``image`` / ``data`` / ``pixels`` attributes (or dict keys).
+    """
+    import os
+
+    if isinstance(tex, (str, os.PathLike)):
+        return os.fspath(tex), None
+    if isinstance(tex, np.ndarray) or hasattr(tex, "numpy"):
+        return None, _np(tex)
+    get = tex.get if isinstance(tex, dict) else (lambda k, d=None: getattr(tex, k, d))
+    for k in ("path", "file", "filename"):
+        v = get(k, None)
+        if v is not None:
+            return os.fspath(v), None
+    for k in ("image", "data", "pixels"):
+        v = get(k, None)
+        if v is not None:
+            return None, _np(v)
+    return None, None
