@@ -66,6 +66,19 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="run the benchmark suite")
     b.add_argument("bench_args", nargs=argparse.REMAINDER)
     sub.add_parser("schema", help="print the reference of every scene key (Markdown)")
+    pv = sub.add_parser("preview", help="play a scene live in a PyVista window (or write a "
+                        "GIF/MP4 with --off-screen)")
+    pv.add_argument("scene", help="scene file or the name of a shipped scene")
+    pv.add_argument("--off-screen", action="store_true", help="no window: write a video to --out")
+    pv.add_argument("--frames", type=int, help="frames to show/write (off-screen default: the "
+                    "scene's frames)")
+    pv.add_argument("--out", type=Path, help="output folder (default out/<scene>)")
+    pv.add_argument("--video", choices=["gif", "mp4"], default="gif")
+    pv.add_argument("--device", default="auto", help="auto | cpu | cuda | cuda:N")
+    pv.add_argument("--resolution", type=_resolution, help="window size WxH")
+    pv.add_argument("--points", choices=["spheres", "gaussian"], default="spheres",
+                    help="particles as lit spheres or gaussian splats")
+    pv.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     return ap
 
 
@@ -186,6 +199,17 @@ def cmd_schema() -> int:
     return 0
 
 
+def cmd_preview(args) -> int:
+    from render.preview import preview
+
+    path = preview(args.scene, overrides=args.overrides, device=args.device,
+                   off_screen=args.off_screen, frames=args.frames, out_dir=args.out,
+                   video=args.video, window_size=args.resolution, point_style=args.points)
+    if path is not None:
+        print(f"wrote {path}")
+    return EXIT_OK
+
+
 def main(argv: list[str] | None = None) -> int:
     import warp as wp
 
@@ -209,6 +233,8 @@ def main(argv: list[str] | None = None) -> int:
             return cmd_info()
         if args.command == "schema":
             return cmd_schema()
+        if args.command == "preview":
+            return cmd_preview(args)
         if args.command == "bench":
             from benchmarks.__main__ import main as bench_main
 
