@@ -1,0 +1,303 @@
+"""Kernels of the pair forces, generated around a :class:`~sim.pairs.laws.PairLaw`.
+
+Every law gets one Warp module per (law, fast_math) holding four kernels that share the
+law's ``@wp.func``:
+
+* ``direct``: the straightforward O(n^2) kernel, one thread per particle looping over all
+  others (the oracle every other method is tested against);
+* ``tiled``: the same sum over shared-memory tiles (``wp.tile_load(storage="shared")``),
+  each thread accumulating ``ilp`` bodies so one tile element read from shared memory
+  feeds ``ilp`` interactions; the inner loop is fully unrolled on CUDA;
+* ``grid``: the cutoff sum over a :class:`~sim.pairs.neighbors.NeighborGrid` query, O(n);
+* ``energy``: per-particle half sums of the pair potential, float64 (diagnostics).
+
+Positions and strengths travel packed as ``wp.vec4(x, y, z, s)`` (one 16-byte load per
+body; s = 0 for dead particles), written by :func:`pack_bodies` each evaluation.
+All sums are per-thread in a fixed order: bit-reproducible on the CPU, no atomics.
+"""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import warp as wp
+
+from .laws import PairLaw
+from .neighbors import grid_sorted_index
+
+DEFAULT_TILE = 128  # bodies per shared tile = threads per block
+DEFAULT_ILP = 2  # bodies per thread in the tiled kernel
+
+
+@wp.kernel
+def pack_bodies(
+    # Model:
+    strength: wp.array[float],
+    # State in:
+    x: wp.array[wp.vec3],
+    alive: wp.array[wp.int32],
+    # Out:
+    bodies: wp.array[wp.vec4],
+):
+    """bodies[i] = (x_i, s_i) with s_i = 0 for dead particles (strength empty: s = 1)."""
+    i = wp.tid()
+    s = float(1.0)
+    if strength.shape[0] > 0:
+        s = strength[i]
+    if alive[i] == 0:
+        s = 0.0
+    p = x[i]
+    bodies[i] = wp.vec4(p[0], p[1], p[2], s)
+
+
+@wp.kernel
+def sum_float64(values: wp.array[wp.float64], count: int, out: wp.array[wp.float64]):
+    """Sequential sum in one thread: deterministic on every device (diagnostics only)."""
+    acc = wp.float64(0.0)
+    for i in range(count):
+        acc += values[i]
+    out[0] = acc
+
+
+@wp.kernel
+def harmonic_trap(
+    # Model:
+    mass: wp.array[float],
+    k: wp.vec3,
+    center: wp.vec3,
+    # State in:
+    x: wp.array[wp.vec3],
+    alive: wp.array[wp.int32],
+    # Out (accumulated):
+    forces: wp.array[wp.vec3],
+):
+    i = wp.tid()
+    if alive[i] == 0:
+        return
+    forces[i] = forces[i] - mass[i] * wp.cw_mul(k, x[i] - center)
+
+
+@wp.kernel
+def harmonic_trap_energy(
+    mass: wp.array[float],
+    k: wp.vec3,
+    center: wp.vec3,
+    x: wp.array[wp.vec3],
+    alive: wp.array[wp.int32],
+    out: wp.array[wp.float64],
+):
+    i = wp.tid()
+    d = x[i] - center
+    u = float(0.0)
+    if alive[i] != 0:
+        u = 0.5 * mass[i] * wp.dot(wp.cw_mul(k, d), d)
+    out[i] = wp.float64(u)
+
+
+_CACHE: dict[tuple, SimpleNamespace] = {}
+_NAMES: dict[str, PairLaw] = {}
+
+
+def pair_kernels(law: PairLaw, *, fast_math: bool = False, tile: int = DEFAULT_TILE,
+                 ilp: int = DEFAULT_ILP, unroll: bool = False) -> SimpleNamespace:
+    """The kernels of ``law`` (cached): ``direct``, ``tiled``, ``grid``, ``energy``.
+
+    Args:
+        law: The pair law.
+        fast_math: Compile with CUDA fast math (approximate rsqrt/div, flush denormals);
+            no effect on the CPU.
+        tile: Bodies per shared-memory tile; the tiled kernel must be launched with
+            ``block_dim = tile``.
+        ilp: Bodies per thread in the tiled kernel (1 or 2).
+        unroll: Unroll the inner tile loop completely (CUDA speed; slow CPU compiles).
+    """
+    if ilp not in (1, 2):
+        raise ValueError(f"ilp must be 1 or 2, got {ilp}")
+    key = (law, bool(fast_math), int(tile), int(ilp), bool(unroll))
+    ns = _CACHE.get(key)
+    if ns is not None:
+        return ns
+    ns = _make(law, bool(fast_math), int(tile), int(ilp), bool(unroll))
+    _CACHE[key] = ns
+    return ns
+
+
+def _make(law: PairLaw, fast_math: bool, tile: int, ilp: int, unroll: bool) -> SimpleNamespace:
+    force = law.force
+    energy = law.energy
+    TILE = wp.constant(tile)
+    check_self = not law.self_safe
+    owner = _NAMES.setdefault(law.name, law)
+    if owner != law:
+        raise ValueError(f"two different pair laws are both named '{law.name}'; "
+                         "give each PairLaw a unique name")
+    module = (f"kinema_pairs_{law.name}_{'fm' if fast_math else 'pm'}"
+              f"_t{tile}i{ilp}{'u' if unroll else ''}")
+    wp.set_module_options({"fast_math": fast_math, "enable_backward": False,
+                           "max_unroll": tile if unroll else 4}, module=module)
+
+    @wp.kernel(module=module)
+    def direct(
+        # Model:
+        params: wp.vec4,
+        # State in:
+        bodies: wp.array[wp.vec4],
+        n: int,
+        # Out (accumulated):
+        forces: wp.array[wp.vec3],
+    ):
+        i = wp.tid()
+        bi = bodies[i]
+        xi = wp.vec3(bi[0], bi[1], bi[2])
+        si = bi[3]
+        f = wp.vec3(0.0)
+        for j in range(n):
+            if j != i:
+                bj = bodies[j]
+                f += force(wp.vec3(bj[0], bj[1], bj[2]) - xi, si, bj[3], params)
+        forces[i] = forces[i] + f
+
+    @wp.kernel(module=module)
+    def grid(
+        # Model:
+        params: wp.vec4,
+        radius: float,
+        # State in:
+        grid_id: wp.uint64,
+        bodies: wp.array[wp.vec4],
+        x: wp.array[wp.vec3],
+        # Out (accumulated):
+        forces: wp.array[wp.vec3],
+    ):
+        tid = wp.tid()
+        i = grid_sorted_index(grid_id, tid)
+        bi = bodies[i]
+        xi = wp.vec3(bi[0], bi[1], bi[2])
+        si = bi[3]
+        f = wp.vec3(0.0)
+        for j in wp.hash_grid_query(grid_id, xi, radius):
+            if j != i:
+                bj = bodies[j]
+                f += force(wp.vec3(bj[0], bj[1], bj[2]) - xi, si, bj[3], params)
+        forces[i] = forces[i] + f
+
+    @wp.kernel(module=module)
+    def pair_energy(
+        params: wp.vec4,
+        bodies: wp.array[wp.vec4],
+        n: int,
+        out: wp.array[wp.float64],
+    ):
+        i = wp.tid()
+        bi = bodies[i]
+        xi = wp.vec3(bi[0], bi[1], bi[2])
+        u = wp.float64(0.0)
+        for j in range(n):
+            if j != i:
+                bj = bodies[j]
+                u += wp.float64(energy(wp.vec3(bj[0], bj[1], bj[2]) - xi, bi[3], bj[3], params))
+        out[i] = wp.float64(0.5) * u
+
+    @wp.kernel(module=module)
+    def pair_energy_grid(
+        params: wp.vec4,
+        radius: float,
+        grid_id: wp.uint64,
+        bodies: wp.array[wp.vec4],
+        out: wp.array[wp.float64],
+    ):
+        i = wp.tid()
+        bi = bodies[i]
+        xi = wp.vec3(bi[0], bi[1], bi[2])
+        u = wp.float64(0.0)
+        for j in wp.hash_grid_query(grid_id, xi, radius):
+            if j != i:
+                bj = bodies[j]
+                u += wp.float64(energy(wp.vec3(bj[0], bj[1], bj[2]) - xi, bi[3], bj[3], params))
+        out[i] = wp.float64(0.5) * u
+
+    if ilp == 1:
+
+        @wp.kernel(module=module)
+        def tiled(
+            params: wp.vec4,
+            bodies: wp.array[wp.vec4],
+            n: int,
+            forces: wp.array[wp.vec3],
+        ):
+            # every thread of the block must reach tile_load: no early return
+            i = wp.tid()
+            valid = i < n
+            bi = wp.vec4(0.0)
+            if valid:
+                bi = bodies[i]
+            xi = wp.vec3(bi[0], bi[1], bi[2])
+            si = bi[3]
+            f = wp.vec3(0.0)
+            for k in range((n + TILE - 1) // TILE):
+                t = wp.tile_load(bodies, shape=TILE, offset=k * TILE, storage="shared")
+                for jj in range(TILE):
+                    bj = t[jj]
+                    if wp.static(check_self):
+                        j = k * TILE + jj
+                        if j != i and j < n:
+                            f += force(wp.vec3(bj[0], bj[1], bj[2]) - xi, si, bj[3], params)
+                    else:
+                        f += force(wp.vec3(bj[0], bj[1], bj[2]) - xi, si, bj[3], params)
+            if valid:
+                forces[i] = forces[i] + f
+
+    else:
+
+        @wp.kernel(module=module)
+        def tiled(
+            params: wp.vec4,
+            bodies: wp.array[wp.vec4],
+            n: int,
+            forces: wp.array[wp.vec3],
+        ):
+            # a block of TILE threads owns 2*TILE bodies: i0 = lane, i1 = lane + TILE
+            tid = wp.tid()
+            blk = tid // TILE
+            i0 = blk * (2 * TILE) + (tid - blk * TILE)
+            i1 = i0 + TILE
+            b0 = wp.vec4(0.0)
+            b1 = wp.vec4(0.0)
+            if i0 < n:
+                b0 = bodies[i0]
+            if i1 < n:
+                b1 = bodies[i1]
+            x0 = wp.vec3(b0[0], b0[1], b0[2])
+            x1 = wp.vec3(b1[0], b1[1], b1[2])
+            s0 = b0[3]
+            s1 = b1[3]
+            f0 = wp.vec3(0.0)
+            f1 = wp.vec3(0.0)
+            for k in range((n + TILE - 1) // TILE):
+                t = wp.tile_load(bodies, shape=TILE, offset=k * TILE, storage="shared")
+                for jj in range(TILE):
+                    bj = t[jj]
+                    xj = wp.vec3(bj[0], bj[1], bj[2])
+                    if wp.static(check_self):
+                        j = k * TILE + jj
+                        if j < n:
+                            if j != i0:
+                                f0 += force(xj - x0, s0, bj[3], params)
+                            if j != i1:
+                                f1 += force(xj - x1, s1, bj[3], params)
+                    else:
+                        f0 += force(xj - x0, s0, bj[3], params)
+                        f1 += force(xj - x1, s1, bj[3], params)
+            if i0 < n:
+                forces[i0] = forces[i0] + f0
+            if i1 < n:
+                forces[i1] = forces[i1] + f1
+
+    def tiled_threads(n: int) -> int:
+        """Launch size of ``tiled`` for n bodies (a multiple of the tile)."""
+        per_block = tile * ilp
+        return max(1, (n + per_block - 1) // per_block) * tile
+
+    return SimpleNamespace(direct=direct, tiled=tiled, grid=grid, energy=pair_energy,
+                           energy_grid=pair_energy_grid, tile=tile, ilp=ilp,
+                           tiled_threads=tiled_threads, module=module)

@@ -1,0 +1,140 @@
+"""Pair laws: the ``@wp.func`` bodies that every pair-force kernel (all-pairs, tiled, grid,
+tree) is generated around.
+
+A pair law is two functions of the same four arguments:
+
+* ``force(d, si, sj, p) -> wp.vec3``: the force [N] on particle i due to particle j, where
+  ``d = x_j - x_i`` [m], ``si``/``sj`` are the particles' per-particle strengths (mass for
+  gravity, charge for Coulomb, 1 for Lennard-Jones; always 0 for dead particles) and ``p``
+  is a ``wp.vec4`` of law constants chosen by the force object.
+* ``energy(d, si, sj, p) -> float``: the pair potential U_ij [J], counted once per pair.
+
+Contract: both return 0 when ``si == 0`` or ``sj == 0`` (dead particles and the zero
+padding of the tiled kernel carry s = 0). A law is *self-safe* when it also returns a
+finite value (0) at ``d = 0``; the tiled kernel then skips the per-pair ``j != i`` test.
+
+Writing your own (see ``docs/pairs.md``)::
+
+    @wp.func
+    def soft_spring_force(d: wp.vec3, si: float, sj: float, p: wp.vec4):
+        # p = (k, rest, cutoff, 0): a spring to every neighbour closer than cutoff
+        r = wp.length(d)
+        if r <= 0.0 or r >= p[2]:
+            return wp.vec3(0.0)
+        return d * (p[0] * (r - p[1]) / r * si * sj)
+
+    law = PairLaw("soft_spring", soft_spring_force, soft_spring_energy)
+    builder.add_force(CustomPairForce(law, params=(50.0, 0.1, 0.3, 0.0), cutoff=0.3))
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import warp as wp
+
+__all__ = ["PairLaw", "INVERSE_SQUARE_SOFT", "INVERSE_SQUARE_POINT", "LENNARD_JONES", "YUKAWA"]
+
+
+@dataclass(frozen=True)
+class PairLaw:
+    """A pair law: a name (cache key of its generated kernels), its force and energy
+    ``@wp.func``s and whether it is self-safe (finite at d = 0)."""
+
+    name: str
+    force: object
+    energy: object
+    self_safe: bool = False
+
+    def __post_init__(self) -> None:
+        if not self.name.isidentifier() or not self.name.isascii():
+            raise ValueError(f"PairLaw name must be an ASCII identifier, got '{self.name}'")
+
+
+# -- inverse square: gravitation (p0 = G) and Coulomb (p0 = -k) --------------------------
+# U = -p0 si sj / sqrt(r^2 + eps^2),  F_i = p0 si sj d / (r^2 + eps^2)^(3/2);  p = (p0, eps^2, -, -)
+@wp.func
+def inverse_square_soft_force(d: wp.vec3, si: float, sj: float, p: wp.vec4):
+    # eps > 0: no branch; written so that p0 * si is loop-invariant (hoisted) and the
+    # inner loop is 3 FADD + 3 FFMA + RSQ + 4 FMUL + 3 FFMA
+    r2 = wp.dot(d, d) + p[1]
+    inv = 1.0 / wp.sqrt(r2)
+    inv3 = inv * inv * inv
+    return d * ((p[0] * si) * sj * inv3)
+
+
+@wp.func
+def inverse_square_soft_energy(d: wp.vec3, si: float, sj: float, p: wp.vec4):
+    return -(p[0] * si * sj) / wp.sqrt(wp.dot(d, d) + p[1])
+
+
+@wp.func
+def inverse_square_point_force(d: wp.vec3, si: float, sj: float, p: wp.vec4):
+    # eps = 0: the self pair (d = 0) must give 0, not 0 * inf
+    r2 = wp.dot(d, d) + p[1]
+    inv = wp.where(r2 > 0.0, 1.0 / wp.sqrt(r2), 0.0)
+    inv3 = inv * inv * inv
+    return d * ((p[0] * si) * sj * inv3)
+
+
+@wp.func
+def inverse_square_point_energy(d: wp.vec3, si: float, sj: float, p: wp.vec4):
+    r2 = wp.dot(d, d) + p[1]
+    if r2 <= 0.0:
+        return 0.0
+    return -(p[0] * si * sj) / wp.sqrt(r2)
+
+
+INVERSE_SQUARE_SOFT = PairLaw("inverse_square_soft", inverse_square_soft_force,
+                              inverse_square_soft_energy, self_safe=True)
+INVERSE_SQUARE_POINT = PairLaw("inverse_square_point", inverse_square_point_force,
+                               inverse_square_point_energy, self_safe=True)
+
+
+# -- Lennard-Jones, truncated and shifted: p = (epsilon, sigma^2, rc^2, U_LJ(rc)) -----------
+@wp.func
+def lennard_jones_force(d: wp.vec3, si: float, sj: float, p: wp.vec4):
+    r2 = wp.dot(d, d)
+    if r2 <= 0.0 or r2 >= p[2]:
+        return wp.vec3(0.0)
+    s2 = p[1] / r2
+    s6 = s2 * s2 * s2
+    # F_i = -24 eps (2 s^12 - s^6) d / r^2
+    return d * (-24.0 * p[0] * (2.0 * s6 * s6 - s6) / r2 * (si * sj))
+
+
+@wp.func
+def lennard_jones_energy(d: wp.vec3, si: float, sj: float, p: wp.vec4):
+    r2 = wp.dot(d, d)
+    if r2 <= 0.0 or r2 >= p[2]:
+        return 0.0
+    s2 = p[1] / r2
+    s6 = s2 * s2 * s2
+    return (4.0 * p[0] * (s6 * s6 - s6) - p[3]) * (si * sj)
+
+
+LENNARD_JONES = PairLaw("lennard_jones", lennard_jones_force, lennard_jones_energy,
+                        self_safe=True)
+
+
+# -- screened Coulomb (Yukawa), truncated and shifted: p = (k, kappa, rc^2, e^-kappa rc / rc)
+@wp.func
+def yukawa_force(d: wp.vec3, si: float, sj: float, p: wp.vec4):
+    r2 = wp.dot(d, d)
+    if r2 <= 0.0 or r2 >= p[2]:
+        return wp.vec3(0.0)
+    r = wp.sqrt(r2)
+    # F_i = -k qi qj e^{-kappa r} (1 + kappa r) d / r^3
+    return d * (-p[0] * si * sj * wp.exp(-p[1] * r) * (1.0 + p[1] * r) / (r2 * r))
+
+
+@wp.func
+def yukawa_energy(d: wp.vec3, si: float, sj: float, p: wp.vec4):
+    r2 = wp.dot(d, d)
+    if r2 <= 0.0 or r2 >= p[2]:
+        return 0.0
+    r = wp.sqrt(r2)
+    return p[0] * si * sj * (wp.exp(-p[1] * r) / r - p[3])
+
+
+YUKAWA = PairLaw("yukawa", yukawa_force, yukawa_energy, self_safe=True)
