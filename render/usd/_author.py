@@ -70,6 +70,7 @@ class StageAuthor:
         self.instancer_threshold = instancer_threshold
         self._last: dict = {}  # attr path -> (cmp value, Vt/Gf value, time written, time seen)
         self._names: dict[str, str] = {}  # drawable name -> prim path
+        self._primvars: dict = {}
         self._materials: dict[str, str] = {}
         self._graph = None
         self._prev_t: int | None = None
@@ -108,11 +109,12 @@ class StageAuthor:
         kind = "i" if arr.dtype.kind in "iub" else "f"
         if (kind, comps) not in _PRIMVAR_TYPES:
             return
-        api = UsdGeom.PrimvarsAPI(gprim)
-        pname = C.prim_name(name)
-        pv = api.GetPrimvar(pname)
-        if not pv:
-            pv = api.CreatePrimvar(pname, _PRIMVAR_TYPES[(kind, comps)], interp)
+        key = (gprim.GetPath(), name)
+        pv = self._primvars.get(key)
+        if pv is None:  # Create also sets the interpolation of schema primvars (displayColor)
+            pv = UsdGeom.PrimvarsAPI(gprim).CreatePrimvar(
+                C.prim_name(name), _PRIMVAR_TYPES[(kind, comps)], interp)
+            self._primvars[key] = pv
         pv.Set(_VT[(kind, comps)].FromNumpy(arr), t)
 
     def _xform_op(self, xformable, m: np.ndarray, t: int) -> None:
@@ -295,6 +297,11 @@ class StageAuthor:
         pad = 0.5 * float(a["widths"].max()) if a["widths"].size else 0.0
         pts.CreateExtentAttr().Set(Vt.Vec3fArray.FromNumpy(C.points_extent(p, pad)), tc)
 
+    def _seal(self, path: str, specifier=Sdf.SpecifierOver) -> None:
+        """Make ``path`` an 'over' (or class) again after Define() made its ancestors 'def':
+        prims below it leave the default traversal, so prototypes never draw at the origin."""
+        self.stage.GetPrimAtPath(path).SetSpecifier(specifier)
+
     def _instancer(self, path: str) -> tuple[UsdGeom.PointInstancer, str]:
         inst = UsdGeom.PointInstancer.Define(self.stage, path)
         protos = self.stage.OverridePrim(f"{path}/Prototypes")  # 'over': not traversed
@@ -311,6 +318,7 @@ class StageAuthor:
             sphere.CreateExtentAttr([(-1, -1, -1), (1, 1, 1)])
             self._bind(sphere.GetPrim(), material)
             inst.CreatePrototypesRel().SetTargets([sphere.GetPath()])
+            self._seal(protos)
         p = a["points"]
         n = p.shape[0]
         self.held(inst.CreateProtoIndicesAttr(), n, Vt.IntArray.FromNumpy(np.zeros(n, np.int32)), t)
@@ -360,9 +368,8 @@ class StageAuthor:
             if first:
                 mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
         if "uvs" in a:
-            api = UsdGeom.PrimvarsAPI(mesh)
-            st = api.GetPrimvar("st") or api.CreatePrimvar("st", _T.TexCoord2fArray,
-                                                           UsdGeom.Tokens.vertex)
+            st = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("st", _T.TexCoord2fArray,
+                                                         UsdGeom.Tokens.vertex)
             st.Set(Vt.Vec2fArray.FromNumpy(a["uvs"]), tc)
         if "colors" in a:
             self._primvar(mesh, "displayColor", a["colors"], tc)
@@ -380,6 +387,7 @@ class StageAuthor:
                 mesh = UsdGeom.Mesh.Define(self.stage, f"{protos}/mesh")
                 inst.CreatePrototypesRel().SetTargets([mesh.GetPath()])
                 self._bind(mesh.GetPrim(), material)
+                self._seal(protos)
             inst = UsdGeom.PointInstancer(self.stage.GetPrimAtPath(path))
             mesh = UsdGeom.Mesh(self.stage.GetPrimAtPath(f"{path}/Prototypes/mesh"))
             if "points" in a:
@@ -456,6 +464,8 @@ class _GraphAuthor:
             mesh = UsdGeom.Mesh.Define(stage, f"{ppath}/mesh")
             author._mesh_geometry(mesh, m, Usd.TimeCode.Default(), True, m["double_sided"])
             self.proto_paths.append((ppath, m["material"]))
+        # Define() turned the class into a def; make it abstract again
+        author._seal("/World/Prototypes", Sdf.SpecifierClass)
         # node prims, parents first
         self.paths: list[str | None] = [None] * n
         siblings: dict[str, set] = {}
@@ -488,6 +498,7 @@ class _GraphAuthor:
             proto_prim.GetPrim().GetReferences().AddInternalReference(ppath)
             author._bind(proto_prim.GetPrim(), mat)
             inst.CreatePrototypesRel().SetTargets([proto_prim.GetPath()])
+            author._seal(protos)
             self.instancers[k] = inst
         self.last = None  # (T, Q, S) written
         self.written_t = np.full(n, -1, np.int64)
