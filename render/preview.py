@@ -192,13 +192,19 @@ class Preview:
         tris = mesh.indices.numpy().reshape(-1, 3)
         faces = np.hstack([np.full((len(tris), 1), 3, np.int64), tris]).ravel()
         poly = pv.PolyData(p.astype(np.float32), faces=faces)
-        normals = None
+        # Our own vertex normals (not smooth_shading=True, which makes PyVista render a copy
+        # of the dataset and would break the in-place updates).
         if mesh.normals is not None:
-            poly.point_data["Normals"] = mesh.normals.numpy().astype(np.float32)
-            poly.point_data.active_normals_name = "Normals"
-            normals = poly.point_data["Normals"]
+            nrm = mesh.normals.numpy().astype(np.float32)
+        else:
+            from .gl.renderer import vertex_normals
+
+            nrm = vertex_normals(p.astype(np.float32), tris)
+        poly.point_data["Normals"] = nrm
+        poly.point_data.active_normals_name = "Normals"
+        normals = poly.point_data["Normals"]
         mat = frame.material(mesh.material)
-        kw = dict(smooth_shading=True, specular=float(np.mean(mat.ks)),
+        kw = dict(interpolation="phong", specular=float(np.mean(mat.ks)),
                   specular_power=float(mat.shininess), ambient=float(np.mean(mat.ka)),
                   opacity=float(mat.alpha), show_scalar_bar=False, reset_camera=False,
                   culling="back" if mat.cull_backfaces else None)
@@ -287,8 +293,13 @@ class Preview:
                 continue
             if mesh.deforming:
                 v.points[:] = mesh.points.numpy()
-                if v.normals is not None and mesh.normals is not None:
+                if mesh.normals is not None:
                     v.normals[:] = mesh.normals.numpy()
+                else:
+                    from .gl.renderer import vertex_normals
+
+                    v.normals[:] = vertex_normals(v.points, mesh.indices.numpy().reshape(-1, 3))
+                v.poly.GetPointData().Modified()
                 v.poly.GetPoints().Modified()
                 v.poly.Modified()
             if mesh.instances is not None or v.instances == 1:

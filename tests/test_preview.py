@@ -1,0 +1,141 @@
+"""PyVista preview, off-screen (VTK through EGL): GIF output, in-place updates over a long
+run with a constant actor count and bounded memory, key actions, meshes."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import warp as wp
+
+import render
+from render import primitives
+from render.frame import Camera, Frame, Light, LightKind, Material
+from render.preview import KEYS, Preview, linear_to_srgb8
+
+TINY = ["particles[0].count=150", "sim.substeps=1"]
+# Resident memory may grow by at most this much between frame 20 and frame 200 (VTK and
+# llvmpipe warm up during the first frames; a leak of one array per frame would be > 1 MB
+# per 100 frames for 150 particles only through VTK's per-upload buffers, so the bound is
+# loose in absolute terms but a re-added actor per frame grows by tens of MB).
+RSS_GROWTH_BOUND = 16 * 2 ** 20
+
+
+def test_cli_off_screen_gif_frames_differ(tmp_path):
+    import imageio.v3 as iio
+
+    from render.cli import main
+
+    rc = main(["preview", "demo", "--off-screen", "--frames", "3", "--out", str(tmp_path),
+               "--device", "cpu", "--resolution", "96x64", *sum((["--set", s] for s in TINY), [])])
+    assert rc == 0
+    frames = iio.imread(tmp_path / "demo.gif", index=None)
+    assert frames.shape[0] == 3 and frames.shape[1:3] == (64, 96)
+    for a, b in zip(frames[:-1], frames[1:]):
+        assert np.abs(a.astype(int) - b.astype(int)).sum() > 0  # the particles moved
+
+
+@pytest.fixture()
+def demo_preview():
+    shot = render.load("demo", overrides=TINY, device="cpu")
+    p = Preview(shot, off_screen=True, window_size=(96, 64))
+    yield p
+    p.close()
+
+
+def test_long_run_updates_in_place(demo_preview):
+    p = demo_preview
+    view = p.point_views["cloud"]
+    ids = (id(view.poly), id(view.points), id(view.rgb), id(view.radius), id(view.actor))
+    vtk_data = view.poly.GetPoints().GetData()
+    ptr = view.points.__array_interface__["data"][0]
+    seen = {}
+
+    def check(pv_, i):
+        v = pv_.point_views["cloud"]
+        assert (id(v.poly), id(v.points), id(v.rgb), id(v.radius), id(v.actor)) == ids
+        assert v.points.__array_interface__["data"][0] == ptr  # same VTK memory
+        assert v.poly.GetPoints().GetData() is vtk_data  # same vtkFloatArray
+        # the VTK dataset shows exactly the simulator's positions of this frame
+        assert np.array_equal(np.asarray(v.poly.points), pv_.shot.simulator.state.particle_x.numpy())
+        if i == 20:
+            from render.preview import resident_memory_bytes
+
+            seen["rss20"] = resident_memory_bytes()
+
+    assert view.actor.mapper.dataset is view.poly  # VTK draws our dataset, not a copy
+    n0 = p.n_actors()
+    stats = p.run(200, on_frame=check)
+    assert stats.frames == 200 and set(stats.actors) == {n0}
+    assert p.shot.simulator.frame == 199
+    assert stats.rss_end - seen["rss20"] < RSS_GROWTH_BOUND, (stats.rss_end - seen["rss20"])
+
+
+def test_keys_are_listed_and_act(demo_preview, tmp_path):
+    p = demo_preview
+    p.out_dir = tmp_path
+    ann = p.plotter.actors["keys"]
+    text = "".join(ann.GetText(i) or "" for i in range(4))
+    for k, what in KEYS:
+        assert k in text and what in text
+    x0 = p.point_views["cloud"].points.copy()
+    p.playing = False
+    p.step()
+    assert not np.array_equal(x0, p.point_views["cloud"].points)
+    p.reset()
+    assert p.shot.simulator.frame == 0
+    assert np.allclose(p.point_views["cloud"].points, x0)
+    p.toggle("points")
+    assert not p.point_views["cloud"].actor.GetVisibility()
+    p.toggle("points")
+    assert p.point_views["cloud"].actor.GetVisibility()
+    shot_path = p.screenshot()
+    assert shot_path.exists() and shot_path.stat().st_size > 0
+
+
+class _MeshShot:
+    """A stand-in Shot: one deforming sphere mesh, 'simulated' by scaling its points."""
+
+    def __init__(self):
+        self.sph = primitives.sphere(0.6, segments=16, rings=8)
+        self.mesh = primitives.mesh_drawable("ball", self.sph, material="m")
+        self.mesh.deforming = True
+        self.k = 0
+        self.name, self.fps = "meshshot", 30.0
+        self.render_settings = SimpleNamespace(resolution=(96, 64))
+        self.simulator = SimpleNamespace(step_frame=self._step)
+
+    def _step(self):
+        self.k += 1
+        self.mesh.points.assign(self.sph.points * (1.0 + 0.1 * self.k))
+
+    def frame(self):
+        return Frame(self.k, self.k / 30.0, Camera(eye=(0, 0, 4), target=(0, 0, 0)),
+                     [Light(kind=LightKind.POINT, position=(2, 2, 3))],
+                     {"m": Material("m", kd=(0.8, 0.3, 0.2))}, meshes=[self.mesh])
+
+
+def test_mesh_updates_and_wireframe():
+    p = Preview(_MeshShot(), off_screen=True, window_size=(96, 64))
+    try:
+        v = p.mesh_views["ball"]
+        assert v.actors[0].mapper.dataset is v.poly  # VTK draws our dataset, not a copy
+        pts_id = id(v.points)
+        p.plotter.render()
+        img0 = p.plotter.screenshot(return_img=True)
+        p.step()
+        p.step()
+        assert id(p.mesh_views["ball"].points) == pts_id
+        assert np.allclose(v.points, p.shot.sph.points * 1.2, atol=1e-6)
+        p.plotter.render()
+        img1 = p.plotter.screenshot(return_img=True)
+        # the bigger ball covers more pixels
+        bg = img0[0, 0]
+        assert (np.any(img1 != bg, -1)).sum() > (np.any(img0 != bg, -1)).sum()
+        p.toggle_wireframe()
+        assert v.actors[0].prop.style.lower() == "wireframe"
+        # smooth-shaded with the scene material's color (sRGB-encoded)
+        assert np.allclose(v.actors[0].prop.color.float_rgb, linear_to_srgb8((0.8, 0.3, 0.2)) / 255.0, atol=1e-2)
+    finally:
+        p.close()
