@@ -450,3 +450,34 @@ def test_periodic_saves_leave_a_readable_file_and_resume_appends(tmp_path):
 def test_bad_output_suffix_is_a_clear_error(tmp_path):
     with pytest.raises(ValueError, match="usdc"):
         UsdWriter(tmp_path / "x.abc", fps=24)
+
+
+def test_engine_scene_graph_world_matrices_match_usd(tmp_path):
+    """The procedural engine's own traversal (SceneGraph.world_reference) is the oracle for
+    a random tree with non-uniform scales (sheared worlds), 2 poses."""
+    sg = pytest.importorskip("sim.procedural.scenegraph")
+    g = sg.random_tree(120, seed=5)
+    path = tmp_path / "tree.usdc"
+    w = UsdWriter(path, fps=24)
+    worlds = []
+    for i in range(2):
+        if i:
+            t = np.array(g._t)
+            t[::3] += 0.25  # animate a third of the nodes
+            g._t = list(t)
+            g._pack()
+        ref = SceneGraphRef(list(g.names), np.asarray(g.parent), g.translate.copy(),
+                            g.orient.copy(), g.scale.copy(), np.full(g.node_count, -1))
+        worlds.append(g.world_reference().copy())
+        w.write(make_frame(i, graph=ref))
+    w.close()
+    stage = Usd.Stage.Open(str(path))
+    assert validate(stage).errors == []
+    cache = {p.GetName(): p for p in stage.Traverse() if str(p.GetPath()).startswith("/World/Graph/")}
+    assert len(cache) == g.node_count
+    for i, world in enumerate(worlds):
+        xc = UsdGeom.XformCache(Usd.TimeCode(i))
+        for name, prim in cache.items():
+            k = g.names.index(name)
+            np.testing.assert_allclose(np_matrix(xc.GetLocalToWorldTransform(prim)), world[k],
+                                       atol=1e-5, err_msg=f"{name} frame {i}")

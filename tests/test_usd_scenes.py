@@ -1,0 +1,89 @@
+"""Every shipped scene exports a USD stage that OpenUSD's validators accept, with the right
+frames, time codes and fps, and positions / transforms equal to the simulation's arrays."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pxr")
+from pxr import Usd, UsdGeom  # noqa: E402
+
+import render  # noqa: E402
+from render.runner import RunOptions, run_shot  # noqa: E402
+from render.usd import UsdWriter, point_set_arrays, validate  # noqa: E402
+from render.usd import _convert as C  # noqa: E402
+
+SCENES = sorted(Path(__file__).resolve().parents[1].joinpath("scenes").glob("*.toml"))
+FRAMES = 2
+
+
+def _np_matrix(m) -> np.ndarray:
+    return np.array(m, np.float64).T
+
+
+def test_scene_glob_is_not_empty():
+    assert SCENES, "no scenes/*.toml found"
+
+
+@pytest.mark.parametrize("scene", SCENES, ids=[p.stem for p in SCENES])
+def test_shipped_scene_exports_valid_usd(scene, tmp_path):
+    shot = render.load(scene, device="cpu", frames=FRAMES)
+    path = tmp_path / f"{shot.name}.usdc"
+    w = UsdWriter(path, shot.fps, save_every=1)
+    expected = {}
+    graphs = {}
+    for i in range(FRAMES + 1):
+        if i:
+            shot.simulator.step_frame()
+        f = shot.frame()
+        for ps in f.points:
+            expected[(ps.name, i)] = point_set_arrays(ps)["points"]
+        if f.graph is not None:
+            graphs[i] = (list(f.graph.names), C.graph_world(f.graph).copy())
+        w.write(f)
+    w.close()
+    stage = Usd.Stage.Open(str(path))
+    report = validate(stage)
+    assert len(report.validators) >= 20
+    assert report.errors == [], str(report)
+    assert stage.GetTimeCodesPerSecond() == shot.fps == stage.GetFramesPerSecond()
+    assert (stage.GetStartTimeCode(), stage.GetEndTimeCode()) == (0, FRAMES)
+    assert stage.GetDefaultPrim().GetPath().pathString == "/World"
+    for (name, i), want in expected.items():
+        prim = stage.GetPrimAtPath(f"/World/{C.prim_name(name)}")
+        if prim.IsA(UsdGeom.Points):
+            got = np.array(UsdGeom.Points(prim).GetPointsAttr().Get(i)).reshape(-1, 3)
+            np.testing.assert_array_equal(got, want, err_msg=f"{name} frame {i}")
+            assert UsdGeom.Points(prim).GetPointsAttr().GetNumTimeSamples() == FRAMES + 1
+    # scene graphs: USD's world transforms of the Xform nodes equal the engine's matrices
+    for i, (names, world) in graphs.items():
+        checked = 0
+        for prim in stage.Traverse():
+            if not str(prim.GetPath()).startswith("/World/Graph/") or prim.GetName() == "geom":
+                continue
+            if prim.GetName() not in names or not prim.IsA(UsdGeom.Xform):
+                continue
+            k = names.index(prim.GetName())
+            got = _np_matrix(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(
+                Usd.TimeCode(i)))
+            np.testing.assert_allclose(got, world[k], atol=1e-4, err_msg=f"{prim.GetPath()}")
+            checked += 1
+        assert checked or len(names) == 0
+
+
+@pytest.mark.parametrize("fmt", ["usdc", "usda"])
+def test_run_shot_writes_usd_in_the_output_layout(fmt, tmp_path):
+    shot = render.load("demo", overrides=["particles[0].count=150"], device="cpu", frames=3)
+    summary = run_shot(shot, RunOptions(out_dir=tmp_path, renderer="none", usd=True,
+                                        usd_format=fmt, quiet=True))
+    path = tmp_path / f"demo.{fmt}"
+    assert path in summary.files and path.is_file()
+    stage = Usd.Stage.Open(str(path))
+    assert stage.GetEndTimeCode() == 3
+    pts = UsdGeom.Points(stage.GetPrimAtPath("/World/cloud"))
+    np.testing.assert_array_equal(np.array(pts.GetPointsAttr().Get(3)),
+                                  point_set_arrays(shot.frame().points[0])["points"])
+    assert validate(stage).errors == []
