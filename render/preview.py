@@ -375,6 +375,8 @@ class Preview:
         """Off-screen: render ``frames`` frames (frame 0 then ``frames - 1`` steps)."""
         import time
 
+        if self.plotter._first_time:  # off-screen plotters render only after a first show()
+            self.plotter.show(auto_close=False, interactive=False)
         stats = PreviewStats(rss_start=resident_memory_bytes())
         t0 = time.perf_counter()
         for i in range(frames):

@@ -16,9 +16,8 @@ from render.preview import KEYS, Preview, linear_to_srgb8
 
 TINY = ["particles[0].count=150", "sim.substeps=1"]
 # Resident memory may grow by at most this much between frame 20 and frame 200 (VTK and
-# llvmpipe warm up during the first frames; a leak of one array per frame would be > 1 MB
-# per 100 frames for 150 particles only through VTK's per-upload buffers, so the bound is
-# loose in absolute terms but a re-added actor per frame grows by tens of MB).
+# llvmpipe warm up in the first frames). Measured here: ~0.1 MB over 400 frames; re-adding
+# one actor per frame instead grows it by megabytes.
 RSS_GROWTH_BOUND = 16 * 2 ** 20
 
 
@@ -59,6 +58,8 @@ def test_long_run_updates_in_place(demo_preview):
         assert v.poly.GetPoints().GetData() is vtk_data  # same vtkFloatArray
         # the VTK dataset shows exactly the simulator's positions of this frame
         assert np.array_equal(np.asarray(v.poly.points), pv_.shot.simulator.state.particle_x.numpy())
+        if i in (0, 199):
+            seen[i] = pv_.plotter.screenshot(return_img=True)  # really rendered
         if i == 20:
             from render.preview import resident_memory_bytes
 
@@ -68,6 +69,7 @@ def test_long_run_updates_in_place(demo_preview):
     n0 = p.n_actors()
     stats = p.run(200, on_frame=check)
     assert stats.frames == 200 and set(stats.actors) == {n0}
+    assert np.abs(seen[0].astype(int) - seen[199]).sum() > 0
     assert p.shot.simulator.frame == 199
     assert stats.rss_end - seen["rss20"] < RSS_GROWTH_BOUND, (stats.rss_end - seen["rss20"])
 
