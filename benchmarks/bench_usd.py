@@ -1,0 +1,135 @@
+"""USD export: time, peak memory and file size of N particles x F frames.
+
+Each configuration runs in a fresh child process (``python -m benchmarks.bench_usd ...``)
+so its peak resident memory (``ru_maxrss``, which sees USD's C++ allocations, unlike
+tracemalloc) belongs to that export alone. The frames are synthetic point sets on the CPU
+(positions and velocities change every frame, like a simulation; colors, ages, radii and
+ids are per-point arrays too). Rows:
+
+* ``points usdc``: ``UsdGeom.Points``, saved every 10 frames (the default, bounded memory);
+* ``instancer usdc``: the same particles as a ``PointInstancer``;
+* ``points usdc, in-memory``: saved once at the end (shows what periodic saves bound);
+* ``points usda``: text, small sizes only.
+
+Baseline (same run): writing the same per-frame arrays raw with ``ndarray.tofile`` — the
+I/O floor of the machine. "MB/s" is file size / export time.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .runner import Bench, Timing, benchmark
+
+
+def _frames(n: int, frames: int, instanced: bool):
+    """Yield Frames of one n-particle set whose arrays alias NumPy buffers updated in place."""
+    import warp as wp
+
+    from render.frame import Camera, Frame, Material, PointSetDrawable
+
+    rng = np.random.default_rng(0)
+    x = rng.random((n, 3), dtype=np.float32)
+    v = rng.normal(size=(n, 3)).astype(np.float32)
+    age = np.zeros(n, np.float32)
+    alive = np.ones(n, np.int32)
+    cpu = wp.get_device("cpu")
+    ps = PointSetDrawable(
+        "particles", wp.array(x, dtype=wp.vec3, device=cpu, copy=False),
+        wp.array(np.full(n, 0.01, np.float32), device=cpu),
+        wp.array(rng.random((n, 3), dtype=np.float32), dtype=wp.vec3, device=cpu),
+        alive=wp.array(alive, device=cpu, copy=False),
+        velocities=wp.array(v, dtype=wp.vec3, device=cpu, copy=False),
+        attributes={"age": wp.array(age, device=cpu, copy=False)})
+    mats = {"particles": Material("particles", params={"usd_instancer": instanced})}
+    dt = np.float32(1 / 24)
+    for i in range(frames):
+        if i:
+            x += v * dt  # in place: the wp arrays alias these buffers (CPU)
+            age += dt
+            alive[(i * 7919) % n] = 0  # a few particles die, so counts change
+        yield Frame(i, float(i * dt), Camera(), [], mats, points=[ps])
+
+
+def export(n: int, frames: int, mode: str, path: str) -> dict:
+    """Export one configuration; returns seconds, peak RSS [MiB], file size [bytes]."""
+    import resource
+
+    from render.usd import UsdWriter
+
+    fmt = "usda" if mode == "points_usda" else "usdc"
+    out = Path(path).with_suffix("." + fmt)
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    t0 = time.perf_counter()
+    if mode == "raw":
+        with open(out, "wb") as fh:
+            for f in _frames(n, frames, False):
+                ps = f.points[0]
+                for a in (ps.positions, ps.velocities, ps.radii, ps.colors,
+                          ps.attributes["age"]):
+                    a.numpy().tofile(fh)
+                np.arange(n, dtype=np.int64).tofile(fh)
+    else:
+        w = UsdWriter(out, fps=24, save_every=0 if mode == "points_mem" else None)
+        for f in _frames(n, frames, mode == "instancer"):
+            w.write(f)
+        w.close()
+    seconds = time.perf_counter() - t0
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    size = out.stat().st_size
+    out.unlink()
+    return {"seconds": seconds, "peak_rss_mib": rss, "rss_before_mib": rss0, "bytes": size}
+
+
+def _child(n: int, frames: int, mode: str, tmp: str) -> dict:
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, PYTHONPATH=f"{root}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
+    cmd = [sys.executable, "-m", "benchmarks.bench_usd", str(n), str(frames), mode,
+           os.path.join(tmp, f"{mode}_{n}")]
+    res = subprocess.run(cmd, capture_output=True, text=True, cwd=root, env=env, check=False)
+    if res.returncode != 0:
+        raise RuntimeError(f"USD export child failed: {res.stderr[-2000:]}")
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+@benchmark("usd")
+def bench_usd_export(b: Bench) -> None:
+    frames = 3 if b.smoke else 100
+    sizes = b.sizes([10**4, 10**5, 10**6], smoke=[200])
+    with tempfile.TemporaryDirectory(prefix="kinema-bench-usd-") as tmp:
+        for n in sizes:
+            raw = _child(n, frames, "raw", tmp)
+            raw_t = Timing(raw["seconds"], 0.0, 1)
+            modes = ["points", "instancer"]
+            if n <= 10**5:
+                modes.append("points_mem")
+            if n <= 10**4:
+                modes.append("points_usda")
+            for mode in modes:
+                r = _child(n, frames, mode, tmp)
+                label = {"points": "points usdc", "instancer": "instancer usdc",
+                         "points_mem": "points usdc, in-memory", "points_usda": "points usda"}[mode]
+                b.add(f"{label} x{frames} frames", n=n, timing=Timing(r["seconds"], 0.0, 1),
+                      work=frames, unit="frames/s", baseline="raw tofile", baseline_timing=raw_t,
+                      device="cpu",
+                      peak_rss_mib=round(r["peak_rss_mib"], 1),
+                      rss_before_mib=round(r["rss_before_mib"], 1),
+                      file_mb=round(r["bytes"] / 1e6, 2),
+                      mb_per_s=round(r["bytes"] / 1e6 / r["seconds"], 1))
+
+
+if __name__ == "__main__":
+    n_, f_, mode_, path_ = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3], sys.argv[4]
+    import warp as wp
+
+    wp.config.quiet = True
+    wp.init()
+    print(json.dumps(export(n_, f_, mode_, path_)))
