@@ -7,6 +7,8 @@ from the surface to the eye.
 
 from __future__ import annotations
 
+import enum
+
 import numpy as np
 import warp as wp
 
@@ -41,6 +43,13 @@ class SurfaceMaterial:
     emission: wp.vec3
     alpha: float
     blinn: int  # 1 = Blinn-Phong (n.h)^beta, 0 = Phong (r.v)^beta
+    shading: int  # render.frame.Shading: 0 flat, 1 Gouraud, 2 Phong, 3 unlit
+    cull: int  # 1 = drop back faces
+    blended: int  # 1 = drawn in the blend pass (after opaque meshes, lines, points)
+    src_factor: int  # BlendFactor of the source (fragment) color
+    dst_factor: int  # BlendFactor of the destination (framebuffer) color
+    equation: int  # BlendEquation
+    depth_write: int  # blended fragments write depth only when 1
 
 
 @wp.func
@@ -120,6 +129,37 @@ def make_lights(lights: list[Light], device) -> Lights:
     return L
 
 
+class BlendFactor(enum.IntEnum):
+    """OpenGL blend factors (names as in glBlendFunc without the GL_ prefix)."""
+
+    ZERO = 0
+    ONE = 1
+    SRC_COLOR = 2
+    ONE_MINUS_SRC_COLOR = 3
+    DST_COLOR = 4
+    ONE_MINUS_DST_COLOR = 5
+    SRC_ALPHA = 6
+    ONE_MINUS_SRC_ALPHA = 7
+    DST_ALPHA = 8
+    ONE_MINUS_DST_ALPHA = 9
+
+
+class BlendEquation(enum.IntEnum):
+    ADD = 0  # src*Fs + dst*Fd
+    SUBTRACT = 1  # src*Fs - dst*Fd
+    REVERSE_SUBTRACT = 2  # dst*Fd - src*Fs
+    MIN = 3
+    MAX = 4
+
+
+def _blend_factor(name: str, what: str) -> int:
+    try:
+        return int(BlendFactor[str(name).upper().removeprefix("GL_")])
+    except KeyError:
+        raise ValueError(f"material blend: unknown {what} factor {name!r}; expected one of "
+                         f"{[f.name for f in BlendFactor]}") from None
+
+
 def make_material(m: Material) -> SurfaceMaterial:
     s = SurfaceMaterial()
     s.ka = wp.vec3(*m.ka)
@@ -129,4 +169,16 @@ def make_material(m: Material) -> SurfaceMaterial:
     s.emission = wp.vec3(*m.emission)
     s.alpha = float(m.alpha)
     s.blinn = 1 if m.reflection == Reflection.BLINN_PHONG else 0
+    s.shading = int(m.shading)
+    s.cull = 1 if m.cull_backfaces else 0
+    s.blended = 0 if m.blend is None else 1
+    src, dst = m.blend if m.blend is not None else ("ONE", "ZERO")
+    s.src_factor = _blend_factor(src, "source")
+    s.dst_factor = _blend_factor(dst, "destination")
+    try:
+        s.equation = int(BlendEquation[str(m.blend_equation).upper()])
+    except KeyError:
+        raise ValueError(f"material {m.name!r}: unknown blend_equation {m.blend_equation!r}; "
+                         f"expected one of {[e.name.lower() for e in BlendEquation]}") from None
+    s.depth_write = 1 if m.params.get("depth_write", m.blend is None) else 0
     return s

@@ -1,7 +1,9 @@
 """The software rasterizer: draws a :class:`render.Frame` into a :class:`Framebuffer`.
 
-Stage order per frame: clear -> opaque meshes -> lines -> points -> (blended drawables)
--> resolve (SSAA box filter, sRGB). Everything stays on the frame's device; the host sees
+Stage order per frame: clear -> opaque meshes (``triangles.TrianglePipeline``: transform,
+clip, cull, setup, bin, rasterize + z-buffer, shade) -> lines (``lines``) -> points
+(``points``, depth-tested against the meshes) -> blended meshes (blend stage) -> resolve
+(SSAA box filter, sRGB). Everything stays on the frame's device; the host sees
 pixels only when :meth:`Rasterizer.render` copies the resolved image back.
 """
 
@@ -15,6 +17,7 @@ from ..frame import Frame
 from ._shading import make_lights, make_material
 from .framebuffer import Framebuffer
 from .points import draw_points
+from .triangles import DepthFunc, HiddenSurface, TrianglePipeline
 
 
 class Rasterizer:
@@ -24,6 +27,11 @@ class Rasterizer:
         width, height: Output image size [px].
         samples: Supersampling factor per axis (SSAA; 1 = off).
         device: Warp device (default: the frame's).
+        hidden_surface: "zbuffer" or "painter" (depth sort); None takes the frame's
+            ``hidden_surface`` (the scene's ``[render] hidden_surface``), else z-buffer.
+        depth_func: z-buffer test, a :class:`DepthFunc` or its name ("less", "lequal"...).
+        line_clip: "liang_barsky" or "cohen_sutherland" (window clipping of lines).
+        line_raster: "bresenham" or "dda".
 
     Examples:
         >>> import render
@@ -31,15 +39,34 @@ class Rasterizer:
         >>> # image = r.render(frame)   # (48, 64, 4) uint8, sRGB, row 0 on top
     """
 
-    def __init__(self, width: int, height: int, *, samples: int = 1, device=None):
+    def __init__(self, width: int, height: int, *, samples: int = 1, device=None,
+                 hidden_surface: str | None = None, depth_func: DepthFunc | str = "less",
+                 line_clip: str = "liang_barsky", line_raster: str = "bresenham"):
         self.width, self.height, self.samples = int(width), int(height), int(samples)
         self._device = device
         self.fb: Framebuffer | None = None
+        self.triangles: TrianglePipeline | None = None
+        if hidden_surface is not None:
+            HiddenSurface(hidden_surface)  # validates
+        self.hidden_surface = hidden_surface
+        if isinstance(depth_func, str):
+            try:
+                depth_func = DepthFunc[depth_func.upper()]
+            except KeyError:
+                raise ValueError(f"depth_func {depth_func!r}: expected one of "
+                                 f"{[d.name.lower() for d in DepthFunc]}") from None
+        self.depth_func = DepthFunc(depth_func)
+        from .lines import LineClip, LineRaster
+
+        self.line_clip = LineClip.parse(line_clip)
+        self.line_raster = LineRaster.parse(line_raster)
 
     def _framebuffer(self, device) -> Framebuffer:
         device = wp.get_device(self._device if self._device is not None else device)
         if self.fb is None or self.fb.device != device:
             self.fb = Framebuffer(self.width, self.height, samples=self.samples, device=device)
+            self.triangles = TrianglePipeline(self.fb.sample_width, self.fb.sample_height,
+                                              device)
         return self.fb
 
     def draw(self, frame: Frame) -> Framebuffer:
@@ -49,11 +76,22 @@ class Rasterizer:
         view, proj = camera_matrices(frame.camera, fb.sample_width, fb.sample_height)
         lights = make_lights(frame.lights, fb.device)
         ortho = frame.camera.projection == "orthographic"
+        hs = self.hidden_surface or getattr(frame, "hidden_surface", None) or "zbuffer"
+        painter = HiddenSurface(hs) == HiddenSurface.PAINTER
+        self.triangles.run(frame, fb, view=view, proj=proj, lights=lights,
+                           depth_func=self.depth_func, painter=painter)
+        if frame.lines:
+            from .lines import draw_lines
+
+            for ls in frame.lines:
+                draw_lines(fb, ls, view=view, proj=proj, clip=self.line_clip,
+                           raster=self.line_raster)
         for pts in frame.points:
             mat = make_material(frame.material(pts.material))
             draw_points(fb, pts.positions, pts.radii, pts.colors, pts.alive, start=pts.start,
                         count=pts.size, view=view, proj=proj, eye=frame.camera.eye, ortho=ortho,
                         lights=lights, material=mat)
+        self.triangles.blend(fb)
         return fb
 
     def render_device(self, frame: Frame) -> wp.array:

@@ -1,0 +1,379 @@
+"""Lines: homogeneous near/far clipping, window clipping by Cohen-Sutherland or Liang-Barsky,
+rasterization by DDA or Bresenham, depth-tested against the meshes.
+
+Three passes, deterministic on every device:
+
+1. ``clip_lines`` (one thread per segment): world -> clip coordinates, parametric clip
+   against near and far in homogeneous space (so segments behind the eye never divide by
+   w <= 0), perspective divide and viewport, then the 2-D clip against the window.
+2. ``rasterize_lines`` (one thread per segment): step the pixels (Bresenham or DDA);
+   where a pixel passes the depth test, ``atomic_min`` a 64-bit key (depth bits << 32 |
+   segment id): the nearest wins, ties go to the lower id, never to thread order.
+3. ``shade_lines`` (one thread per pixel): decode the winner, interpolate its color and
+   depth along the segment, write them.
+
+Lines are unlit (their color is emitted); widths above one pixel are drawn one pixel wide.
+"""
+
+from __future__ import annotations
+
+import enum
+
+import numpy as np
+import warp as wp
+
+from .framebuffer import KEY_CLEAR
+
+DEPTH_KEY_SCALE = wp.constant(1073741824.0)  # 30 bits, as the point stage
+CLIP_COHEN_SUTHERLAND = wp.constant(0)
+CLIP_LIANG_BARSKY = wp.constant(1)
+RASTER_BRESENHAM = wp.constant(0)
+RASTER_DDA = wp.constant(1)
+
+
+class LineClip(enum.IntEnum):
+    COHEN_SUTHERLAND = 0
+    LIANG_BARSKY = 1
+
+    @classmethod
+    def parse(cls, v):
+        if isinstance(v, cls):
+            return v
+        try:
+            return cls[str(v).upper()]
+        except KeyError:
+            raise ValueError(f"line clip {v!r}: expected 'cohen_sutherland' or "
+                             "'liang_barsky'") from None
+
+
+class LineRaster(enum.IntEnum):
+    BRESENHAM = 0
+    DDA = 1
+
+    @classmethod
+    def parse(cls, v):
+        if isinstance(v, cls):
+            return v
+        try:
+            return cls[str(v).upper()]
+        except KeyError:
+            raise ValueError(f"line raster {v!r}: expected 'bresenham' or 'dda'") from None
+
+
+# -- clipping ---------------------------------------------------------------------------------
+@wp.func
+def region_code(x: float, y: float, r: wp.vec4):
+    """Cohen-Sutherland outcode of (x, y) against the rectangle r = (xmin, ymin, xmax, ymax)."""
+    c = int(0)
+    if x < r[0]:
+        c = c | 1
+    elif x > r[2]:
+        c = c | 2
+    if y < r[1]:
+        c = c | 4
+    elif y > r[3]:
+        c = c | 8
+    return c
+
+
+@wp.func
+def cohen_sutherland(a: wp.vec2, b: wp.vec2, r: wp.vec4):
+    """Clip segment ab to rectangle r. Returns (visible, a', b')."""
+    ca = region_code(a[0], a[1], r)
+    cb = region_code(b[0], b[1], r)
+    visible = False
+    for _it in range(8):  # at most 4 clips per endpoint
+        if (ca | cb) == 0:
+            visible = True
+            break
+        if (ca & cb) != 0:
+            break
+        c = ca
+        if c == 0:
+            c = cb
+        x, y = float(0.0), float(0.0)
+        d = b - a
+        if (c & 8) != 0:
+            x, y = a[0] + d[0] * (r[3] - a[1]) / d[1], r[3]
+        elif (c & 4) != 0:
+            x, y = a[0] + d[0] * (r[1] - a[1]) / d[1], r[1]
+        elif (c & 2) != 0:
+            x, y = r[2], a[1] + d[1] * (r[2] - a[0]) / d[0]
+        else:
+            x, y = r[0], a[1] + d[1] * (r[0] - a[0]) / d[0]
+        if c == ca:
+            a = wp.vec2(x, y)
+            ca = region_code(x, y, r)
+        else:
+            b = wp.vec2(x, y)
+            cb = region_code(x, y, r)
+    return visible, a, b
+
+
+@wp.func
+def clip_param(p: float, q: float, t0: float, t1: float):
+    """One Liang-Barsky boundary p t <= q: (still visible, t0, t1)."""
+    ok = True
+    if p == 0.0:
+        if q < 0.0:
+            ok = False
+    else:
+        t = q / p
+        if p < 0.0:
+            if t > t1:
+                ok = False
+            elif t > t0:
+                t0 = t
+        else:
+            if t < t0:
+                ok = False
+            elif t < t1:
+                t1 = t
+    return ok, t0, t1
+
+
+@wp.func
+def liang_barsky_t(a: wp.vec2, b: wp.vec2, r: wp.vec4):
+    """Parametric window clip: (visible, t0, t1) with the visible part a + t (b - a)."""
+    d = b - a
+    t0, t1 = float(0.0), float(1.0)
+    ok, t0, t1 = clip_param(-d[0], a[0] - r[0], t0, t1)
+    if ok:
+        ok, t0, t1 = clip_param(d[0], r[2] - a[0], t0, t1)
+    if ok:
+        ok, t0, t1 = clip_param(-d[1], a[1] - r[1], t0, t1)
+    if ok:
+        ok, t0, t1 = clip_param(d[1], r[3] - a[1], t0, t1)
+    return ok, t0, t1
+
+
+@wp.func
+def liang_barsky(a: wp.vec2, b: wp.vec2, r: wp.vec4):
+    ok, t0, t1 = liang_barsky_t(a, b, r)
+    d = b - a
+    return ok, a + d * t0, a + d * t1
+
+
+@wp.func
+def clip_near_far(a: wp.vec4, b: wp.vec4):
+    """Liang-Barsky in homogeneous clip space against -w <= z <= w: (visible, t0, t1)."""
+    d = b - a
+    t0, t1 = float(0.0), float(1.0)
+    # z + w >= 0  ->  -(dz + dw) t <= az + aw
+    ok, t0, t1 = clip_param(-(d[2] + d[3]), a[2] + a[3], t0, t1)
+    if ok:  # w - z >= 0
+        ok, t0, t1 = clip_param(d[2] - d[3], a[3] - a[2], t0, t1)
+    return ok, t0, t1
+
+
+@wp.kernel
+def clip_segments(
+    segments: wp.array[wp.vec4],  # (x0, y0, x1, y1)
+    rect: wp.vec4,
+    method: int,
+    # Out:
+    out: wp.array[wp.vec4],
+    visible_out: wp.array[wp.int32],
+):
+    """Window clipping of 2-D segments by either algorithm (tests compare them)."""
+    i = wp.tid()
+    s = segments[i]
+    a, b = wp.vec2(s[0], s[1]), wp.vec2(s[2], s[3])
+    ok = False
+    if method == CLIP_COHEN_SUTHERLAND:
+        ok, a, b = cohen_sutherland(a, b, rect)
+    else:
+        ok, a, b = liang_barsky(a, b, rect)
+    out[i] = wp.vec4(a[0], a[1], b[0], b[1])
+    visible_out[i] = 1 if ok else 0
+
+
+# -- rasterization ----------------------------------------------------------------------------
+@wp.func
+def plot(x: int, y: int, z: float, seg: int, depth: wp.array2d[float],
+         key: wp.array2d[wp.int64]):
+    if z >= 0.0 and z < depth[y, x]:
+        k = (wp.int64(z * DEPTH_KEY_SCALE) << wp.int64(32)) | wp.int64(seg)
+        wp.atomic_min(key, y, x, k)
+
+
+@wp.kernel
+def clip_lines(
+    # Lines:
+    points: wp.array[wp.vec3],
+    indices: wp.array[wp.int32],
+    mvp: wp.mat44,
+    width: int,
+    height: int,
+    method: int,
+    # Out: window endpoints (x, y, z, visible) of each segment
+    a_out: wp.array[wp.vec4],
+    b_out: wp.array[wp.vec4],
+):
+    i = wp.tid()
+    pa, pb = points[indices[2 * i]], points[indices[2 * i + 1]]
+    ca = mvp * wp.vec4(pa[0], pa[1], pa[2], 1.0)
+    cb = mvp * wp.vec4(pb[0], pb[1], pb[2], 1.0)
+    a_out[i] = wp.vec4(0.0)
+    b_out[i] = wp.vec4(0.0)
+    ok, t0, t1 = clip_near_far(ca, cb)
+    if not ok:
+        return
+    c0 = ca + (cb - ca) * t0
+    c1 = ca + (cb - ca) * t1
+    if c0[3] <= 0.0 or c1[3] <= 0.0:
+        return
+    w0, w1 = 1.0 / c0[3], 1.0 / c1[3]
+    a = wp.vec2((c0[0] * w0 * 0.5 + 0.5) * float(width), (0.5 - c0[1] * w0 * 0.5) * float(height))
+    b = wp.vec2((c1[0] * w1 * 0.5 + 0.5) * float(width), (0.5 - c1[1] * w1 * 0.5) * float(height))
+    za, zb = c0[2] * w0 * 0.5 + 0.5, c1[2] * w1 * 0.5 + 0.5
+    rect = wp.vec4(0.0, 0.0, float(width) - 1.0e-3, float(height) - 1.0e-3)
+    vis = False
+    if method == CLIP_COHEN_SUTHERLAND:
+        vis, a2, b2 = cohen_sutherland(a, b, rect)
+    else:
+        vis, a2, b2 = liang_barsky(a, b, rect)
+    if not vis:
+        return
+    # depth is affine in window space: carry it by the window-space parameter
+    d = b - a
+    dd = wp.dot(d, d)
+    s0, s1 = float(0.0), float(1.0)
+    if dd > 0.0:
+        s0 = wp.dot(a2 - a, d) / dd
+        s1 = wp.dot(b2 - a, d) / dd
+    a_out[i] = wp.vec4(a2[0], a2[1], za + (zb - za) * s0, 1.0)
+    b_out[i] = wp.vec4(b2[0], b2[1], za + (zb - za) * s1, 1.0)
+
+
+@wp.kernel
+def rasterize_lines(
+    a_in: wp.array[wp.vec4],
+    b_in: wp.array[wp.vec4],
+    method: int,
+    # Buffers:
+    depth: wp.array2d[float],
+    key: wp.array2d[wp.int64],
+):
+    i = wp.tid()
+    a, b = a_in[i], b_in[i]
+    if a[3] == 0.0:
+        return
+    x0, y0 = int(wp.floor(a[0])), int(wp.floor(a[1]))
+    x1, y1 = int(wp.floor(b[0])), int(wp.floor(b[1]))
+    n = wp.max(wp.abs(x1 - x0), wp.abs(y1 - y0))
+    dz = float(0.0)
+    if n > 0:
+        dz = (b[2] - a[2]) / float(n)
+    if method == RASTER_DDA:
+        # digital differential analyzer: one unit step on the major axis per pixel
+        x, y = float(x0) + 0.5, float(y0) + 0.5
+        sx, sy = float(0.0), float(0.0)
+        if n > 0:
+            sx = float(x1 - x0) / float(n)
+            sy = float(y1 - y0) / float(n)
+        for k in range(n + 1):
+            plot(int(wp.floor(x + float(k) * sx)), int(wp.floor(y + float(k) * sy)),
+                 a[2] + dz * float(k), i, depth, key)
+    else:
+        # Bresenham: integer error term, all octants
+        dx = wp.abs(x1 - x0)
+        dy = -wp.abs(y1 - y0)
+        stx = 1 if x0 < x1 else -1
+        sty = 1 if y0 < y1 else -1
+        err = dx + dy
+        x, y = x0, y0
+        for k in range(n + 1):
+            plot(x, y, a[2] + dz * float(k), i, depth, key)
+            e2 = 2 * err
+            if e2 >= dy:
+                err += dy
+                x += stx
+            if e2 <= dx:
+                err += dx
+                y += sty
+
+
+@wp.kernel
+def shade_lines(
+    a_in: wp.array[wp.vec4],
+    b_in: wp.array[wp.vec4],
+    indices: wp.array[wp.int32],
+    colors: wp.array[wp.vec3],
+    use_colors: int,
+    color: wp.vec3,
+    key: wp.array2d[wp.int64],
+    # Out:
+    color_out: wp.array2d[wp.vec4],
+    depth_out: wp.array2d[float],
+):
+    y, x = wp.tid()
+    k = key[y, x]
+    if k == KEY_CLEAR:
+        return
+    seg = int(k & wp.int64(0xFFFFFFFF))
+    a, b = a_in[seg], b_in[seg]
+    d = wp.vec2(b[0] - a[0], b[1] - a[1])
+    dd = wp.dot(d, d)
+    t = float(0.0)
+    if dd > 0.0:
+        t = wp.clamp(wp.dot(wp.vec2(float(x) + 0.5 - a[0], float(y) + 0.5 - a[1]), d) / dd,
+                     0.0, 1.0)
+    c = color
+    if use_colors != 0:
+        ca, cb = colors[indices[2 * seg]], colors[indices[2 * seg + 1]]
+        c = ca + (cb - ca) * t
+    color_out[y, x] = wp.vec4(c[0], c[1], c[2], 1.0)
+    depth_out[y, x] = float(k >> wp.int64(32)) / DEPTH_KEY_SCALE
+
+
+def draw_lines(fb, lines, *, view: np.ndarray, proj: np.ndarray,
+               clip: LineClip = LineClip.LIANG_BARSKY,
+               raster: LineRaster = LineRaster.BRESENHAM) -> None:
+    """Clip, rasterize and shade one :class:`render.frame.LineSetDrawable` into ``fb``."""
+    n = lines.indices.shape[0] // 2
+    if n == 0:
+        return
+    dev = fb.device
+    w, h = fb.sample_width, fb.sample_height
+    mvp = (proj @ view @ np.asarray(lines.world, np.float64)).astype(np.float32)
+    a = wp.empty(n, dtype=wp.vec4, device=dev)
+    b = wp.empty(n, dtype=wp.vec4, device=dev)
+    wp.launch(clip_lines, dim=n, inputs=[lines.points, lines.indices, wp.mat44(*mvp.ravel()), w, h,
+                                         int(clip)], outputs=[a, b], device=dev)
+    fb.key.fill_(KEY_CLEAR)
+    wp.launch(rasterize_lines, dim=n, inputs=[a, b, int(raster)], outputs=[fb.depth, fb.key],
+              device=dev)
+    use = lines.colors is not None
+    cols = lines.colors if use else wp.zeros(1, dtype=wp.vec3, device=dev)
+    wp.launch(shade_lines, dim=(h, w),
+              inputs=[a, b, lines.indices, cols, 1 if use else 0, wp.vec3(*lines.color), fb.key],
+              outputs=[fb.color, fb.depth], device=dev)
+
+
+def clip_segments_2d(segments: np.ndarray, rect, method: LineClip | str, *, device="cpu"):
+    """Clip (N, 4) segments (x0, y0, x1, y1) to rect (xmin, ymin, xmax, ymax) on ``device``.
+
+    Returns (clipped (N, 4) float32, visible (N,) bool)."""
+    method = LineClip.parse(method)
+    seg = wp.array(np.asarray(segments, np.float32).reshape(-1, 4), dtype=wp.vec4, device=device)
+    out = wp.empty_like(seg)
+    vis = wp.empty(seg.shape[0], dtype=wp.int32, device=device)
+    wp.launch(clip_segments, dim=seg.shape[0], inputs=[seg, wp.vec4(*map(float, rect)), int(method)],
+              outputs=[out, vis], device=device)
+    return out.numpy().reshape(-1, 4), vis.numpy().astype(bool)
+
+
+def rasterize_segment(x0: int, y0: int, x1: int, y1: int, method: LineRaster | str, *,
+                      width: int, height: int, device="cpu") -> np.ndarray:
+    """Pixels (H, W) bool one segment between pixel centres covers (for tests / 2-D use)."""
+    method = LineRaster.parse(method)
+    a = wp.array(np.array([[x0 + 0.5, y0 + 0.5, 0.5, 1.0]], np.float32), dtype=wp.vec4,
+                 device=device)
+    b = wp.array(np.array([[x1 + 0.5, y1 + 0.5, 0.5, 1.0]], np.float32), dtype=wp.vec4,
+                 device=device)
+    depth = wp.full((height, width), 1.0, dtype=wp.float32, device=device)
+    key = wp.full((height, width), int(np.iinfo(np.int64).max), dtype=wp.int64, device=device)
+    wp.launch(rasterize_lines, dim=1, inputs=[a, b, int(method)], outputs=[depth, key],
+              device=device)
+    return key.numpy() != np.iinfo(np.int64).max

@@ -1,0 +1,264 @@
+"""Host driver of the triangle pipeline: one launch per stage, explicit buffers between.
+
+:class:`TrianglePipeline` gathers every mesh of a Frame (each instance of each mesh) into
+one batch of vertices and triangles in draw order, then runs the stages of
+``_pipeline.py``. Two host reads per frame (the clipped-triangle count and the tile-pair
+count, needed to size the radix sort); everything else stays on the device.
+"""
+
+from __future__ import annotations
+
+import enum
+
+import numpy as np
+import warp as wp
+
+from . import _pipeline as K
+from ._shading import SurfaceMaterial, make_material
+
+__all__ = ["DepthFunc", "HiddenSurface", "TrianglePipeline"]
+
+
+class DepthFunc(enum.IntEnum):
+    """Depth test functions (glDepthFunc)."""
+
+    NEVER = 0
+    LESS = 1
+    EQUAL = 2
+    LEQUAL = 3
+    GREATER = 4
+    NOTEQUAL = 5
+    GEQUAL = 6
+    ALWAYS = 7
+
+
+class HiddenSurface(enum.Enum):
+    ZBUFFER = "zbuffer"
+    PAINTER = "painter"
+
+
+def _ceil_div(a: int, b: int) -> int:
+    return -(-a // b)
+
+
+class _Pool:
+    """Device arrays that grow by 1.5x and are reused across frames."""
+
+    def __init__(self, device):
+        self.device = device
+        self.arrays: dict[str, wp.array] = {}
+
+    def get(self, name: str, n: int, dtype) -> wp.array:
+        a = self.arrays.get(name)
+        n = max(int(n), 1)
+        if a is None or a.shape[0] < n or a.dtype != dtype:
+            cap = max(n, int(1.5 * a.shape[0]) if a is not None else n)
+            a = wp.zeros(cap, dtype=dtype, device=self.device)
+            self.arrays[name] = a
+        return a
+
+
+class TrianglePipeline:
+    """The mesh stages of the rasterizer for one framebuffer size and device.
+
+    Args:
+        width, height: Sample-grid size (the framebuffer's supersampled size).
+        device: Warp device.
+    """
+
+    def __init__(self, width: int, height: int, device):
+        self.width, self.height = int(width), int(height)
+        self.device = wp.get_device(device)
+        self.pool = _Pool(self.device)
+        self.tiles_x = _ceil_div(self.width, int(K.TILE))
+        self.tiles_y = _ceil_div(self.height, int(K.TILE))
+        self.tile_count = self.tiles_x * self.tiles_y
+        self._normals: dict[tuple, tuple] = {}
+        self.vis = wp.full((self.height, self.width), -1, dtype=wp.int32, device=self.device)
+        self.stats: dict[str, int] = {}
+
+    # -- vertex normals when a mesh has none: the engine's normals module ------------------
+    def _mesh_normals(self, mesh) -> wp.array:
+        if mesh.normals is not None:
+            return mesh.normals
+        from sim.springs.normals import VertexNormals
+
+        key = (id(mesh.indices), mesh.points.shape[0])
+        hit = self._normals.get(key)
+        if hit is None or hit[0] is not mesh.indices:
+            vn = VertexNormals(mesh.indices, mesh.points.shape[0], device=self.device)
+            hit = (mesh.indices, vn, vn.allocate())
+            self._normals[key] = hit
+        return hit[1].compute(mesh.points, hit[2])
+
+    # -- the stages ------------------------------------------------------------------------
+    def run(self, frame, fb, *, view, proj, lights, depth_func: DepthFunc, painter: bool,
+            blend_pass: bool = True) -> None:
+        """Opaque meshes of ``frame`` into ``fb`` (depth + color); keeps what the blend pass
+        needs. Call :meth:`blend` after lines and points for blended materials."""
+        self._blend_ready = False
+        self._depth_func = int(DepthFunc.ALWAYS if painter else depth_func)
+        meshes = [m for m in frame.meshes if m.indices.shape[0] >= 3 and m.points.shape[0] > 0]
+        if not meshes:
+            return
+        dev = self.device
+        names: list[str] = []
+        mats: list[SurfaceMaterial] = []
+        for m in meshes:
+            if m.material not in names:
+                names.append(m.material)
+                mats.append(make_material(frame.material(m.material)))
+        self.materials = wp.array(mats, dtype=SurfaceMaterial, device=dev)
+        self._any_blended = any(s.blended for s in mats)
+        inst = [1 if m.instances is None else int(m.instances.shape[0]) for m in meshes]
+        nv = sum(m.points.shape[0] * k for m, k in zip(meshes, inst))
+        nt = sum(m.indices.shape[0] // 3 * k for m, k in zip(meshes, inst))
+        if nt == 0:
+            return
+        P = self.pool
+        clip = P.get("clip", nv, wp.vec4)
+        wpos, wnrm = P.get("wpos", nv, wp.vec3), P.get("wnrm", nv, wp.vec3)
+        base, lit = P.get("base", nv, wp.vec3), P.get("lit", nv, wp.vec3)
+        uv = P.get("uv", nv, wp.vec2)
+        tris, tmat = P.get("tris", nt, wp.vec3i), P.get("tmat", nt, wp.int32)
+        vp = wp.mat44(*(proj @ view).astype(np.float32).ravel())
+        cam = frame.camera
+        ortho = 1 if cam.projection == "orthographic" else 0
+        eye = wp.vec3(*np.asarray(cam.eye, np.float32))
+        view_dir = wp.vec3(*(-np.asarray(view[2, :3], np.float32)))
+        self._cam = (eye, ortho, view_dir, lights)
+        dummy3 = P.get("dummy3", 1, wp.vec3)
+        dummy2 = P.get("dummy2", 1, wp.vec2)
+        dummym = P.get("dummym", 1, wp.mat44)
+        voff = toff = 0
+        for mi, (m, k) in enumerate(zip(meshes, inst)):
+            mat_id = names.index(m.material)
+            model = P.get(f"model{mi}", k, wp.mat44)
+            nmat = P.get(f"nmat{mi}", k, wp.mat33)
+            wp.launch(K.instance_matrices, dim=k,
+                      inputs=[m.instances if m.instances is not None else dummym,
+                              0 if m.instances is None else 1,
+                              wp.mat44(*np.asarray(m.world, np.float32).ravel())],
+                      outputs=[model, nmat], device=dev)
+            v = m.points.shape[0]
+            t = m.indices.shape[0] // 3
+            wp.launch(K.transform_vertices, dim=v * k, inputs=[
+                m.points, self._mesh_normals(m),
+                m.colors if m.colors is not None else dummy3, 0 if m.colors is None else 1,
+                m.uvs if m.uvs is not None else dummy2, 0 if m.uvs is None else 1,
+                v, model, nmat, mats[mat_id], vp, eye, ortho, view_dir, lights, voff,
+            ], outputs=[clip, wpos, wnrm, base, lit, uv], device=dev)
+            wp.launch(K.assemble_triangles, dim=t * k,
+                      inputs=[m.indices, t, v, voff, toff, mat_id], outputs=[tris, tmat],
+                      device=dev)
+            voff += v * k
+            toff += t * k
+        self._clip_and_setup(nt, tris, clip, tmat)
+        self._bin(painter)
+        self._rasterize(fb, depth_func, painter)
+        self._surface = self._make_surface(tris, tmat, wpos, wnrm, base, lit, uv)
+        self._shade(fb)
+        self._blend_ready = True
+
+    def _clip_and_setup(self, nt, tris, clip, tmat) -> None:
+        P, dev = self.pool, self.device
+        counts, offs = P.get("clip_counts", nt, wp.int32), P.get("clip_offsets", nt, wp.int32)
+        wp.launch(K.count_clipped, dim=nt, inputs=[tris, clip], outputs=[counts], device=dev)
+        wp.utils.array_scan(counts[:nt], offs[:nt], inclusive=True)
+        nc = int(offs[nt - 1:nt].numpy()[0])  # host read 1 of 2
+        self.clipped = nc
+        self.stats = {"triangles": nt, "clipped": nc}
+        if nc == 0:
+            return
+        self.cpos, self.cbary = P.get("cpos", 3 * nc, wp.vec4), P.get("cbary", 3 * nc, wp.vec3)
+        self.csrc = P.get("csrc", nc, wp.int32)
+        wp.launch(K.clip_triangles, dim=nt, inputs=[tris, clip, counts, offs],
+                  outputs=[self.cpos, self.cbary, self.csrc], device=dev)
+        self.sx, self.sy = P.get("sx", nc, wp.vec3i), P.get("sy", nc, wp.vec3i)
+        self.sz, self.siw = P.get("sz", nc, wp.vec3), P.get("siw", nc, wp.vec3)
+        self.inv_area = P.get("inv_area", nc, wp.float32)
+        self.bbox, self.flags = P.get("bbox", nc, wp.vec4i), P.get("flags", nc, wp.int32)
+        wp.launch(K.setup_triangles, dim=nc,
+                  inputs=[self.cpos, self.csrc, tmat, self.materials, self.width, self.height],
+                  outputs=[self.sx, self.sy, self.sz, self.siw, self.inv_area, self.bbox,
+                           self.flags], device=dev)
+
+    def _bin(self, painter: bool) -> None:
+        P, dev, nc = self.pool, self.device, self.clipped
+        self.pairs = 0
+        if nc == 0:
+            return
+        order = P.get("order", 2 * nc, wp.int32)
+        if painter:
+            keys = P.get("depth_keys", 2 * nc, wp.float32)
+            wp.launch(K.depth_sort_keys, dim=nc, inputs=[self.sz], outputs=[keys, order],
+                      device=dev)
+            wp.utils.radix_sort_pairs(keys, order, nc)
+        else:
+            if getattr(self, "_iota_n", 0) < nc:
+                self._iota = wp.array(np.arange(order.shape[0], dtype=np.int32), device=dev)
+                self._iota_n = order.shape[0]
+            order = self._iota
+        counts, offs = P.get("tile_counts", nc, wp.int32), P.get("tile_offsets", nc, wp.int32)
+        wp.launch(K.count_tiles, dim=nc, inputs=[order, self.bbox, self.flags],
+                  outputs=[counts], device=dev)
+        wp.utils.array_scan(counts[:nc], offs[:nc], inclusive=True)
+        npairs = int(offs[nc - 1:nc].numpy()[0])  # host read 2 of 2
+        self.pairs = npairs
+        self.stats["tile_pairs"] = npairs
+        self.tile_start = P.get("tile_start", self.tile_count, wp.int32)
+        self.tile_end = P.get("tile_end", self.tile_count, wp.int32)
+        self.tile_start.zero_()
+        self.tile_end.zero_()
+        if npairs == 0:
+            return
+        tkeys = P.get("tile_keys", 2 * npairs, wp.int32)
+        self.tile_tris = P.get("tile_tris", 2 * npairs, wp.int32)
+        wp.launch(K.bin_triangles, dim=nc,
+                  inputs=[order, self.bbox, self.flags, counts, offs, self.tiles_x],
+                  outputs=[tkeys, self.tile_tris], device=dev)
+        bits = max(1, int(self.tile_count - 1).bit_length())
+        wp.utils.radix_sort_pairs(tkeys, self.tile_tris, npairs, 0, bits)  # stable
+        wp.launch(K.tile_ranges, dim=npairs, inputs=[tkeys, npairs],
+                  outputs=[self.tile_start, self.tile_end], device=dev)
+
+    def _rasterize(self, fb, depth_func: DepthFunc, painter: bool) -> None:
+        self.vis.fill_(-1)
+        if self.pairs == 0:
+            return
+        func = self._depth_func
+        wp.launch(K.rasterize_tiles, dim=self.tile_count * int(K.TILE) ** 2,
+                  inputs=[self.tile_start, self.tile_end, self.tile_tris, self.tiles_x,
+                          self.width, self.height, self.sx, self.sy, self.sz, self.inv_area,
+                          self.flags, func],
+                  outputs=[fb.depth, self.vis], device=self.device)
+
+    def _make_surface(self, tris, tmat, wpos, wnrm, base, lit, uv) -> K.Surface:
+        s = K.Surface()
+        s.sx, s.sy, s.siw, s.inv_area, s.flags = self.sx, self.sy, self.siw, self.inv_area, \
+            self.flags
+        s.bary, s.src, s.tris, s.tri_material = self.cbary, self.csrc, tris, tmat
+        s.wpos, s.wnrm, s.base, s.lit, s.uv = wpos, wnrm, base, lit, uv
+        return s
+
+    def _shade(self, fb) -> None:
+        if self.pairs == 0:
+            return
+        eye, ortho, view_dir, lights = self._cam
+        wp.launch(K.shade_fragments, dim=(self.height, self.width),
+                  inputs=[self.vis, self._surface, self.materials, lights, eye, ortho, view_dir],
+                  outputs=[fb.color], device=self.device)
+
+    def blend(self, fb) -> None:
+        """The blend pass over blended triangles (after lines and points)."""
+        if not self._blend_ready or self.pairs == 0:
+            return
+        if not self._any_blended:
+            return
+        eye, ortho, view_dir, lights = self._cam
+        func = self._depth_func
+        wp.launch(K.blend_fragments, dim=self.tile_count * int(K.TILE) ** 2,
+                  inputs=[self.tile_start, self.tile_end, self.tile_tris, self.tiles_x,
+                          self.width, self.height, self.sz, self._surface, self.materials,
+                          lights, eye, ortho, view_dir, func],
+                  outputs=[fb.depth, fb.color], device=self.device)
