@@ -1,0 +1,450 @@
+"""Warp kernels of the spring-mass solvers and the wave surface.
+
+Springs are stored as a per-particle CSR table (built once on the host): for particle i,
+entries ``offsets[i]:offsets[i+1]`` hold ``code = (j << GROUP_BITS) | group`` (the other
+end and the spring group whose stiffness / damping apply) and the rest length. Every
+particle *gathers* its own springs in a fixed order, so there are no float atomics: the same
+bits on every run, and the two ends of a spring get exactly opposite forces (momentum is
+conserved to the bit). Each spring is evaluated twice (once per end), which costs
+arithmetic, not memory.
+
+The semi-implicit step is one fused kernel: springs + gravity/drag/wind + integration +
+colliders + divergence guard, one pass over memory per substep.
+
+The implicit step is Baraff & Witkin (1998): one linearized backward-Euler solve
+(M - h C - h^2 K) dv = h (f0 + h K v0) per step by preconditioned conjugate gradients
+(block-Jacobi), matrix-free: the spring Jacobians are rebuilt from x0 inside the mat-vec.
+CG runs a fixed number of iterations with its scalars on the device, so a step has no
+host sync and a frame is one CUDA graph. The dot products reduce per block (tile_sum) and
+add one float atomic per block: bitwise deterministic on the CPU (serial), on CUDA equal up
+to the order of those block sums (relative ~1e-7 per iteration).
+"""
+
+import warp as wp
+
+from sim.core._kernels import (
+    ColliderParams,
+    ForceParams,
+    GuardParams,
+    advance_time,
+    collide,
+    guard_check,
+    local_force,
+)
+
+GROUP_BITS = 4
+GROUP_MASK = 15
+REDUCE_BLOCK = 256
+
+
+# -- spring forces --------------------------------------------------------------------------
+@wp.func
+def spring_gather(
+    i: int,
+    xi: wp.vec3,
+    vi: wp.vec3,
+    offsets: wp.array[wp.int32],
+    codes: wp.array[wp.int32],
+    rest: wp.array[float],
+    group_kc: wp.array[wp.vec2],
+    x: wp.array[wp.vec3],
+    v: wp.array[wp.vec3],
+):
+    """Sum of the spring + dashpot forces on particle i [N]."""
+    f = wp.vec3(0.0)
+    for e in range(offsets[i], offsets[i + 1]):
+        code = codes[e]
+        j = code >> GROUP_BITS
+        kc = group_kc[code & GROUP_MASK]
+        d = x[j] - xi
+        l = wp.length(d)
+        if l > 0.0:
+            u = d / l
+            f = f + u * (kc[0] * (l - rest[e]) + kc[1] * wp.dot(v[j] - vi, u))
+    return f
+
+
+@wp.kernel
+def accumulate_springs(
+    # Model:
+    offsets: wp.array[wp.int32],
+    codes: wp.array[wp.int32],
+    rest: wp.array[float],
+    group_kc: wp.array[wp.vec2],
+    # State in:
+    x: wp.array[wp.vec3],
+    v: wp.array[wp.vec3],
+    # Out (accumulated):
+    forces: wp.array[wp.vec3],
+):
+    i = wp.tid()
+    forces[i] = forces[i] + spring_gather(i, x[i], v[i], offsets, codes, rest, group_kc, x, v)
+
+
+@wp.kernel
+def spring_energy(
+    # Model:
+    offsets: wp.array[wp.int32],
+    codes: wp.array[wp.int32],
+    rest: wp.array[float],
+    group_kc: wp.array[wp.vec2],
+    # State in:
+    x: wp.array[wp.vec3],
+    # Out:
+    energy: wp.array[wp.float64],
+):
+    i = wp.tid()
+    e_sum = float(0.0)
+    for e in range(offsets[i], offsets[i + 1]):
+        code = codes[e]
+        dl = wp.length(x[code >> GROUP_BITS] - x[i]) - rest[e]
+        e_sum += 0.25 * group_kc[code & GROUP_MASK][0] * dl * dl  # each spring seen twice
+    wp.atomic_add(energy, 0, wp.float64(e_sum))
+
+
+@wp.kernel
+def step_semi_implicit(
+    # Model:
+    mass: wp.array[float],
+    inv_mass: wp.array[float],
+    radius: wp.array[float],
+    params: ForceParams,
+    colliders: ColliderParams,
+    guard: GuardParams,
+    offsets: wp.array[wp.int32],
+    codes: wp.array[wp.int32],
+    rest: wp.array[float],
+    group_kc: wp.array[wp.vec2],
+    # State in:
+    x_in: wp.array[wp.vec3],
+    v_in: wp.array[wp.vec3],
+    f_other: wp.array[wp.vec3],
+    has_other: int,
+    alive: wp.array[wp.int32],
+    time_in: wp.array[wp.float64],
+    dt: float,
+    substep: int,
+    # State out:
+    x_out: wp.array[wp.vec3],
+    v_out: wp.array[wp.vec3],
+    time_out: wp.array[wp.float64],
+):
+    """Springs + local forces + semi-implicit Euler + colliders + guard, fused."""
+    tid = wp.tid()
+    advance_time(tid, time_in, time_out, dt)
+    x = x_in[tid]
+    v = v_in[tid]
+    w = inv_mass[tid]
+    if alive[tid] == 0:
+        x_out[tid] = x
+        v_out[tid] = v
+        return
+    if w == 0.0:  # kinematic: follows its own (animated) velocity
+        x_out[tid] = x + v * dt
+        v_out[tid] = v
+        return
+    f = local_force(v, mass[tid], params) + spring_gather(
+        tid, x, v, offsets, codes, rest, group_kc, x_in, v_in)
+    if has_other != 0:
+        f = f + f_other[tid]
+    v_new = v + f * (w * dt)
+    x_new, v_new = collide(x + v_new * dt, v_new, radius[tid], colliders)
+    guard_check(tid, x_new, v_new, substep, guard)
+    x_out[tid] = x_new
+    v_out[tid] = v_new
+
+
+# -- implicit Euler (Baraff-Witkin) with conjugate gradients ------------------------------------
+@wp.func
+def spring_hessian_apply(
+    d: wp.vec3, rest_len: float, k: float, c: float, h: float, y: wp.vec3
+):
+    """H y with H = h^2 K + h C of one spring (d = x_j - x_i): K = k (u u^T + s (I - u u^T)),
+    s = max(0, 1 - L/l) (the compressive part is dropped to keep H positive semi-definite),
+    C = c u u^T."""
+    l = wp.length(d)
+    if l <= 0.0:
+        return wp.vec3(0.0)
+    u = d / l
+    s = wp.max(0.0, 1.0 - rest_len / l)
+    uy = wp.dot(u, y)
+    return u * ((h * h * k + h * c) * uy) + (y - u * uy) * (h * h * k * s)
+
+
+@wp.func
+def drag_diag(v: wp.vec3, params: ForceParams):
+    """Positive diagonal of -d(drag)/dv (isotropic approximation of the quadratic part)."""
+    return params.drag_linear + params.drag_quadratic * wp.length(v - params.wind)
+
+
+@wp.func
+def block_reduce_add(val: float, out: wp.array[float], slot: int):
+    s = wp.tile_sum(wp.tile(val))
+    wp.tile_atomic_add(out, s, offset=(slot,))
+
+
+@wp.kernel
+def bw_setup(
+    # Model:
+    mass: wp.array[float],
+    inv_mass: wp.array[float],
+    params: ForceParams,
+    offsets: wp.array[wp.int32],
+    codes: wp.array[wp.int32],
+    rest: wp.array[float],
+    group_kc: wp.array[wp.vec2],
+    n: int,
+    # State in:
+    x: wp.array[wp.vec3],
+    v: wp.array[wp.vec3],
+    f_other: wp.array[wp.vec3],
+    has_other: int,
+    alive: wp.array[wp.int32],
+    h: float,
+    # Out:
+    dv: wp.array[wp.vec3],
+    r: wp.array[wp.vec3],
+    p: wp.array[wp.vec3],
+    pinv: wp.array[wp.mat33],
+    rz: wp.array[float],
+):
+    """Right-hand side b = h (f0 + h K v0), block-Jacobi preconditioner, CG start (dv = 0)."""
+    i = wp.tid()
+    val = float(0.0)
+    if i < n:
+        w = inv_mass[i]
+        b = wp.vec3(0.0)
+        P = wp.mat33(0.0)
+        if w != 0.0 and alive[i] != 0:
+            xi = x[i]
+            vi = v[i]
+            f = local_force(vi, mass[i], params) + spring_gather(
+                i, xi, vi, offsets, codes, rest, group_kc, x, v)
+            if has_other != 0:
+                f = f + f_other[i]
+            kv = wp.vec3(0.0)
+            D = wp.identity(n=3, dtype=float) * (mass[i] + h * drag_diag(vi, params))
+            for e in range(offsets[i], offsets[i + 1]):
+                code = codes[e]
+                j = code >> GROUP_BITS
+                kc = group_kc[code & GROUP_MASK]
+                d = x[j] - xi
+                # h K (v_j - v_i): the stiffness part only (h^2 K / h)
+                kv = kv + spring_hessian_apply(d, rest[e], kc[0], 0.0, h, v[j] - vi) / h
+                l = wp.length(d)
+                if l > 0.0:
+                    u = d / l
+                    s = wp.max(0.0, 1.0 - rest[e] / l)
+                    a = h * h * kc[0]
+                    D = D + wp.outer(u, u) * (a * (1.0 - s) + h * kc[1]) + wp.identity(
+                        n=3, dtype=float) * (a * s)
+            b = (f + kv) * h
+            P = wp.inverse(D)
+        z = P * b
+        dv[i] = wp.vec3(0.0)
+        r[i] = b
+        p[i] = z
+        pinv[i] = P
+        val = wp.dot(b, z)
+    block_reduce_add(val, rz, 0)
+
+
+@wp.kernel
+def bw_matvec(
+    # Model:
+    mass: wp.array[float],
+    inv_mass: wp.array[float],
+    params: ForceParams,
+    offsets: wp.array[wp.int32],
+    codes: wp.array[wp.int32],
+    rest: wp.array[float],
+    group_kc: wp.array[wp.vec2],
+    n: int,
+    # State in:
+    x: wp.array[wp.vec3],
+    v: wp.array[wp.vec3],
+    h: float,
+    p: wp.array[wp.vec3],
+    k: int,
+    # Out:
+    q: wp.array[wp.vec3],
+    pq: wp.array[float],
+):
+    """q = A p with A = M + h D_drag + sum_springs H (p_i - p_j); pq[k] += p . q."""
+    i = wp.tid()
+    val = float(0.0)
+    if i < n:
+        qi = wp.vec3(0.0)
+        if inv_mass[i] != 0.0:
+            xi = x[i]
+            pi = p[i]
+            qi = pi * (mass[i] + h * drag_diag(v[i], params))
+            for e in range(offsets[i], offsets[i + 1]):
+                code = codes[e]
+                j = code >> GROUP_BITS
+                kc = group_kc[code & GROUP_MASK]
+                qi = qi + spring_hessian_apply(x[j] - xi, rest[e], kc[0], kc[1], h, pi - p[j])
+            val = wp.dot(pi, qi)
+        q[i] = qi
+    block_reduce_add(val, pq, k)
+
+
+@wp.kernel
+def bw_update(
+    n: int,
+    pinv: wp.array[wp.mat33],
+    k: int,
+    rz: wp.array[float],
+    pq: wp.array[float],
+    p: wp.array[wp.vec3],
+    # In / out:
+    q: wp.array[wp.vec3],  # in: A p; out: z = P r (the new preconditioned residual)
+    dv: wp.array[wp.vec3],
+    r: wp.array[wp.vec3],
+    rz_next: wp.array[float],
+):
+    i = wp.tid()
+    val = float(0.0)
+    if i < n:
+        den = pq[k]
+        alpha = float(0.0)
+        if den > 0.0:
+            alpha = rz[k] / den
+        dv[i] = dv[i] + p[i] * alpha
+        ri = r[i] - q[i] * alpha
+        r[i] = ri
+        z = pinv[i] * ri
+        q[i] = z
+        val = wp.dot(ri, z)
+    block_reduce_add(val, rz_next, k + 1)
+
+
+@wp.kernel
+def bw_direction(
+    k: int,
+    rz: wp.array[float],
+    z: wp.array[wp.vec3],
+    # In / out:
+    p: wp.array[wp.vec3],
+):
+    i = wp.tid()
+    den = rz[k]
+    beta = float(0.0)
+    if den > 0.0:
+        beta = rz[k + 1] / den
+    p[i] = z[i] + p[i] * beta
+
+
+@wp.kernel
+def bw_finish(
+    # Model:
+    inv_mass: wp.array[float],
+    radius: wp.array[float],
+    colliders: ColliderParams,
+    guard: GuardParams,
+    # State in:
+    x_in: wp.array[wp.vec3],
+    v_in: wp.array[wp.vec3],
+    dv: wp.array[wp.vec3],
+    alive: wp.array[wp.int32],
+    time_in: wp.array[wp.float64],
+    h: float,
+    substep: int,
+    # State out:
+    x_out: wp.array[wp.vec3],
+    v_out: wp.array[wp.vec3],
+    time_out: wp.array[wp.float64],
+):
+    """v1 = v0 + dv, x1 = x0 + h v1, then colliders and the guard."""
+    tid = wp.tid()
+    advance_time(tid, time_in, time_out, h)
+    x = x_in[tid]
+    v = v_in[tid]
+    if alive[tid] == 0:
+        x_out[tid] = x
+        v_out[tid] = v
+        return
+    if inv_mass[tid] == 0.0:
+        x_out[tid] = x + v * h
+        v_out[tid] = v
+        return
+    v_new = v + dv[tid]
+    x_new, v_new = collide(x + v_new * h, v_new, radius[tid], colliders)
+    guard_check(tid, x_new, v_new, substep, guard)
+    x_out[tid] = x_new
+    v_out[tid] = v_new
+
+
+# -- kinematic animation ----------------------------------------------------------------------
+@wp.kernel
+def drive_kinematic(
+    indices: wp.array[wp.int32],
+    base: wp.array[wp.vec3],
+    offset_end: wp.vec3,  # target offset at the end of the frame [m]
+    frame_dt: float,
+    # State (in / out):
+    x: wp.array[wp.vec3],
+    v: wp.array[wp.vec3],
+):
+    """Give animated kinematic particles the velocity that lands them on their target at the
+    end of the frame (the integrators move mass-0 particles with x += v dt)."""
+    t = wp.tid()
+    i = indices[t]
+    v[i] = (base[t] + offset_end - x[i]) / frame_dt
+
+
+# -- waves: damped wave equation on a height field --------------------------------------------
+@wp.kernel
+def wave_step(
+    nx: int,
+    nz: int,
+    c2_dt_dx2: float,  # c^2 dt / dx^2 [1/s]
+    damping: float,  # gamma [1/s]
+    dt: float,
+    rest_height: float,
+    src_pos: wp.vec2,  # moving source (x, z) in grid units
+    src_amp: float,  # forcing [m/s^2] at the source centre (0: off)
+    src_radius: float,  # grid units
+    drop_pos: wp.vec3,  # (x, z, strength [m/s]) impulse this step (strength 0: none)
+    drop_radius: float,
+    # State (in / out):
+    x: wp.array[wp.vec3],  # the surface particles, row-major (z, x), offset start
+    start: int,
+    u: wp.array[float],  # vertical velocity [m/s]
+    h_new: wp.array[float],  # scratch: the new heights
+):
+    """Semi-implicit (symplectic) step of h_tt = c^2 lap(h) - gamma h_t + sources, with
+    reflecting (Neumann) borders. Heights are read from x and the result is staged in
+    h_new (``wave_commit`` writes it back), so the stencil never reads updated values."""
+    tid = wp.tid()
+    ix = tid % nx
+    iz = tid / nx
+    hc = x[start + tid][1] - rest_height
+    xl = wp.max(ix - 1, 0)
+    xr = wp.min(ix + 1, nx - 1)
+    zd = wp.max(iz - 1, 0)
+    zu = wp.min(iz + 1, nz - 1)
+    lap = (x[start + iz * nx + xl][1] + x[start + iz * nx + xr][1] + x[start + zd * nx + ix][1]
+           + x[start + zu * nx + ix][1] - 4.0 * rest_height) - 4.0 * hc
+    ui = u[tid] * (1.0 - damping * dt) + c2_dt_dx2 * lap
+    p = wp.vec2(float(ix), float(iz))
+    if src_amp != 0.0:
+        r2 = wp.length_sq(p - src_pos) / (src_radius * src_radius)
+        ui += src_amp * dt * wp.exp(-r2)
+    if drop_pos[2] != 0.0:
+        r2 = wp.length_sq(p - wp.vec2(drop_pos[0], drop_pos[1])) / (drop_radius * drop_radius)
+        ui -= drop_pos[2] * wp.exp(-r2)
+    u[tid] = ui
+    h_new[tid] = hc + ui * dt
+
+
+@wp.kernel
+def wave_commit(
+    rest_height: float,
+    h_new: wp.array[float],
+    start: int,
+    x: wp.array[wp.vec3],
+):
+    tid = wp.tid()
+    p = x[start + tid]
+    x[start + tid] = wp.vec3(p[0], rest_height + h_new[tid], p[2])

@@ -1,0 +1,168 @@
+"""Spring-mass solvers: fused semi-implicit Euler (the reference) and Baraff-Witkin
+implicit Euler with conjugate gradients (stable at large steps for stiff springs).
+
+Both take the model's :class:`~sim.springs.Springs` into their own kernels and evaluate any
+other coupled force of the model (pairs, ...) into ``state.particle_f`` first. Every step is
+a fixed list of launches with no host sync: a frame is one CUDA graph.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from sim.core import _kernels as CK
+from sim.core.solver import Integrator, Solver, SolverParticles, _carry, register_solver
+
+from . import _kernels as K
+from .springs import Springs, find_springs
+
+
+def _empty_springs(model) -> Springs:
+    s = Springs()
+    s.finalize(model)
+    return s
+
+
+class _SpringSolverBase(Solver):
+    def __init__(self, model) -> None:
+        super().__init__(model)
+        self.springs = find_springs(model) or _empty_springs(model)
+        self.others = [f for f in model.forces if f is not self.springs]
+
+    def _eval_others(self, state) -> int:
+        if not self.others:
+            return 0
+        m = self.model
+        wp.launch(CK.clear_vec3, dim=m.particle_count, inputs=[state.particle_f], device=m.device)
+        for f in self.others:
+            f.apply(m, state, state.particle_f)
+        return 1
+
+
+class SolverSprings(_SpringSolverBase):
+    """Semi-implicit (symplectic) Euler with substeps: springs, gravity, drag, wind,
+    integration, colliders and the divergence guard in one fused kernel per substep.
+
+    Stable for dt below ``Springs.stable_dt`` (about 2/omega_max). Other integrators of the
+    core (explicit Euler, velocity Verlet, RK4) run through :class:`SolverParticles` with the
+    springs as an ordinary coupled force.
+
+    Args:
+        model: The model.
+        integrator: ``semi_implicit_euler`` (fused) or another core integrator name.
+    """
+
+    def __init__(self, model, *, integrator: Integrator | str = Integrator.SEMI_IMPLICIT_EULER,
+                 **_ignored) -> None:
+        super().__init__(model)
+        self.integrator = Integrator.parse(integrator)
+        self._fallback = None
+        if self.integrator != Integrator.SEMI_IMPLICIT_EULER:
+            self._fallback = SolverParticles(model, integrator=self.integrator)
+            self._fallback.guard = self.guard
+
+    def step(self, state_in, state_out, dt: float, *, substep: int = 0) -> None:
+        if self._fallback is not None:
+            self._fallback.step(state_in, state_out, dt, substep=substep)
+            return
+        m = self.model
+        if m.particle_count == 0:
+            wp.copy(state_out.time, state_in.time)
+            return
+        has_other = self._eval_others(state_in)
+        wp.launch(
+            K.step_semi_implicit, dim=m.particle_count,
+            inputs=[m.particle_mass, m.particle_inv_mass, m.particle_radius, m.force_params,
+                    m.collider_params, self.guard.params, *self.springs.kernel_args(),
+                    state_in.particle_x, state_in.particle_v, state_in.particle_f, has_other,
+                    state_in.particle_alive, state_in.time, float(dt), int(substep)],
+            outputs=[state_out.particle_x, state_out.particle_v, state_out.time],
+            device=m.device,
+        )
+        state_out.forces_valid = False
+        _carry(state_in, state_out)
+
+
+class SolverImplicitSprings(_SpringSolverBase):
+    """Implicit (backward) Euler after Baraff & Witkin (1998), for stiff springs at large
+    steps.
+
+    Each step solves the linearized system ``(M - h C - h^2 K) dv = h (f0 + h K v0)`` with
+    ``cg_iterations`` of block-Jacobi preconditioned conjugate gradients (matrix-free: the
+    spring Jacobians are rebuilt from x0 inside the mat-vec), then ``v1 = v0 + dv``,
+    ``x1 = x0 + h v1`` and the colliders. The compressive part of a spring's geometric
+    stiffness is dropped (Choi & Ko) to keep the system positive definite.
+
+    Unconditionally stable for the springs; other coupled forces stay explicit. Backward
+    Euler adds numerical damping: a mode of angular frequency omega loses a factor
+    1/sqrt(1 + (omega h)^2) of amplitude per step, so modes with omega h << 1 keep their
+    period and amplitude while the unresolved stiff ones are damped (what makes large steps
+    safe). Static equilibria are exact (the fixed point of the step is f = 0).
+
+    Args:
+        model: The model.
+        cg_iterations: CG iterations per step (fixed, no convergence test on the host).
+    """
+
+    def __init__(self, model, *, cg_iterations: int = 40, **_ignored) -> None:
+        super().__init__(model)
+        if cg_iterations < 1:
+            raise ValueError("cg_iterations must be >= 1")
+        self.cg_iterations = int(cg_iterations)
+        n = model.particle_count
+        d = model.device
+        self._n_pad = -(-max(n, 1) // K.REDUCE_BLOCK) * K.REDUCE_BLOCK
+        with wp.ScopedDevice(d):
+            self.dv = wp.zeros(n, dtype=wp.vec3)
+            self.r = wp.zeros(n, dtype=wp.vec3)
+            self.p = wp.zeros(n, dtype=wp.vec3)
+            self.q = wp.zeros(n, dtype=wp.vec3)
+            self.pinv = wp.zeros(n, dtype=wp.mat33)
+            self.rz = wp.zeros(self.cg_iterations + 1, dtype=wp.float32)
+            self.pq = wp.zeros(self.cg_iterations, dtype=wp.float32)
+
+    def step(self, state_in, state_out, dt: float, *, substep: int = 0) -> None:
+        m = self.model
+        n = m.particle_count
+        if n == 0:
+            wp.copy(state_out.time, state_in.time)
+            return
+        h = float(dt)
+        has_other = self._eval_others(state_in)
+        sp = self.springs.kernel_args()
+        self.rz.zero_()
+        self.pq.zero_()
+        blk = K.REDUCE_BLOCK
+        wp.launch(K.bw_setup, dim=self._n_pad, block_dim=blk,
+                  inputs=[m.particle_mass, m.particle_inv_mass, m.force_params, *sp, n,
+                          state_in.particle_x, state_in.particle_v, state_in.particle_f,
+                          has_other, state_in.particle_alive, h],
+                  outputs=[self.dv, self.r, self.p, self.pinv, self.rz], device=m.device)
+        for k in range(self.cg_iterations):
+            wp.launch(K.bw_matvec, dim=self._n_pad, block_dim=blk,
+                      inputs=[m.particle_mass, m.particle_inv_mass, m.force_params, *sp, n,
+                              state_in.particle_x, state_in.particle_v, h, self.p, k],
+                      outputs=[self.q, self.pq], device=m.device)
+            wp.launch(K.bw_update, dim=self._n_pad, block_dim=blk,
+                      inputs=[n, self.pinv, k, self.rz, self.pq, self.p],
+                      outputs=[self.q, self.dv, self.r, self.rz], device=m.device)
+            if k + 1 < self.cg_iterations:
+                wp.launch(K.bw_direction, dim=n, inputs=[k, self.rz, self.q],
+                          outputs=[self.p], device=m.device)
+        wp.launch(K.bw_finish, dim=n,
+                  inputs=[m.particle_inv_mass, m.particle_radius, m.collider_params,
+                          self.guard.params, state_in.particle_x, state_in.particle_v, self.dv,
+                          state_in.particle_alive, state_in.time, h, int(substep)],
+                  outputs=[state_out.particle_x, state_out.particle_v, state_out.time],
+                  device=m.device)
+        state_out.forces_valid = False
+        _carry(state_in, state_out)
+
+    def residual_history(self) -> np.ndarray:
+        """r.z after each CG iteration of the last step (diagnostics; synchronizes)."""
+        return self.rz.numpy().copy()
+
+
+register_solver("springs", lambda model, **kw: SolverSprings(model, **kw))
+register_solver("springs_implicit", lambda model, **kw: SolverImplicitSprings(model, **kw))

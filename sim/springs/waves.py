@@ -1,0 +1,151 @@
+"""A height-field water surface: the damped wave equation on a grid, with drops and a
+moving source.
+
+    h_tt = c^2 (h_xx + h_zz) - gamma h_t + s(x, z, t)
+
+discretised with the 5-point Laplacian and a symplectic (semi-implicit) Euler step, with
+reflecting borders. The surface vertices are kinematic particles of the model (their y is
+rest_height + h), so frontends draw them as a mesh whose points alias ``state.particle_x``;
+the vertical velocity lives in ``state.extra["<name>_u"]`` and is checkpointed with the
+state. The controller picks its own internal step from the CFL bound c dt / dx <= 1/2
+(below the 2-D limit 1/sqrt(2)), so the user never tunes substeps for it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+import warp as wp
+
+from . import _kernels as K
+from .builders import SpringBody, grid_triangles
+from .visuals import SpringMesh
+
+
+class WaveSurface:
+    """Controller that advances a height field once per frame (before the solver's substeps).
+
+    Args:
+        start: First particle of the (rows x cols) surface block (row-major, z then x).
+        rows, cols: Grid size. spacing: dx [m]. rest_height: y of the still surface [m].
+        speed: Wave speed c [m/s]. damping: gamma [1/s].
+        drop_rate: Mean drops per second (Poisson, seeded: the same seed gives the same
+            drops). drop_strength: Downward velocity kick [m/s] at a drop's centre.
+        drop_radius: Gaussian radius of a drop [m].
+        source_amplitude: Forcing [m/s^2] of the moving source (0: none), oscillating at
+            source_frequency [Hz] and moving on a circle of source_path_radius [m] around
+            the surface centre at source_path_speed [rad/s].
+        seed: Random seed of the drops.
+    """
+
+    def __init__(self, start: int, rows: int, cols: int, *, spacing: float, rest_height: float,
+                 speed: float = 1.0, damping: float = 0.2, drop_rate: float = 1.0,
+                 drop_strength: float = 0.5, drop_radius: float = 0.05,
+                 source_amplitude: float = 0.0, source_frequency: float = 1.0,
+                 source_radius: float = 0.05, source_path_radius: float = 0.3,
+                 source_path_speed: float = 1.0, seed: int = 0, name: str = "waves") -> None:
+        if speed <= 0 or spacing <= 0:
+            raise ValueError("wave speed and spacing must be > 0")
+        self.start, self.rows, self.cols = int(start), int(rows), int(cols)
+        self.spacing, self.rest_height = float(spacing), float(rest_height)
+        self.speed, self.damping = float(speed), float(damping)
+        self.drop_rate, self.drop_strength = float(drop_rate), float(drop_strength)
+        self.drop_radius = float(drop_radius)
+        self.source_amplitude, self.source_frequency = float(source_amplitude), float(source_frequency)
+        self.source_radius = float(source_radius)
+        self.source_path_radius, self.source_path_speed = float(source_path_radius), float(source_path_speed)
+        self.seed = int(seed)
+        self.key = f"{name}_u"
+        self.max_dt = 0.5 * self.spacing / self.speed
+
+    def finalize(self, model) -> None:
+        n = self.rows * self.cols
+        self.h_new = wp.zeros(n, dtype=wp.float32, device=model.device)
+        self.device = model.device
+
+    def init_state(self, model, state) -> None:
+        state.extra[self.key] = wp.zeros(self.rows * self.cols, dtype=wp.float32, device=model.device)
+
+    def _drops(self, frame: int, frame_dt: float) -> list[tuple[float, float, float]]:
+        rng = np.random.default_rng([self.seed, frame])
+        k = rng.poisson(self.drop_rate * frame_dt) if self.drop_rate > 0 else 0
+        return [(rng.uniform(0, self.cols - 1), rng.uniform(0, self.rows - 1), self.drop_strength)
+                for _ in range(k)]
+
+    def pre_frame(self, model, state, time: float, frame_dt: float) -> None:
+        steps = max(1, math.ceil(frame_dt / self.max_dt))
+        dt = frame_dt / steps
+        frame = int(round(time / frame_dt))
+        drops = self._drops(frame, frame_dt)
+        u = state.extra[self.key]
+        cx, cz = 0.5 * (self.cols - 1), 0.5 * (self.rows - 1)
+        r_grid = self.source_path_radius / self.spacing
+        for s in range(steps):
+            t = time + s * dt
+            ang = self.source_path_speed * t
+            src = wp.vec2(cx + r_grid * math.cos(ang), cz + r_grid * math.sin(ang))
+            amp = self.source_amplitude * math.sin(2 * math.pi * self.source_frequency * t)
+            drop = drops[s] if s < len(drops) else (0.0, 0.0, 0.0)
+            wp.launch(K.wave_step, dim=self.rows * self.cols,
+                      inputs=[self.cols, self.rows, self.speed ** 2 * dt / self.spacing ** 2,
+                              self.damping, dt, self.rest_height, src, amp,
+                              self.source_radius / self.spacing, wp.vec3(*drop),
+                              self.drop_radius / self.spacing, state.particle_x, self.start,
+                              u, self.h_new], device=self.device)
+            wp.launch(K.wave_commit, dim=self.rows * self.cols,
+                      inputs=[self.rest_height, self.h_new, self.start, state.particle_x],
+                      device=self.device)
+
+
+def add_wave_surface(
+    builder,
+    *,
+    center: Sequence[float] = (0.0, 0.0, 0.0),
+    size: tuple[float, float] = (2.0, 2.0),
+    resolution: int = 64,
+    speed: float = 1.0,
+    damping: float = 0.2,
+    drop_rate: float = 1.0,
+    drop_strength: float = 0.5,
+    drop_radius: float = 0.05,
+    source_amplitude: float = 0.0,
+    source_frequency: float = 1.0,
+    source_radius: float = 0.05,
+    source_path_radius: float = 0.3,
+    source_path_speed: float = 1.0,
+    seed: int = 0,
+    color=(0.2, 0.4, 0.8),
+    name: str = "waves",
+    material: str | None = None,
+) -> SpringBody:
+    """A square-celled water surface of ``resolution`` vertices along its longer side,
+    centred at ``center`` in the xz plane, driven by a :class:`WaveSurface` controller."""
+    sx, sz = float(size[0]), float(size[1])
+    if resolution < 3 or sx <= 0 or sz <= 0:
+        raise ValueError("waves need resolution >= 3 and a positive size")
+    dx = max(sx, sz) / (resolution - 1)
+    cols = int(round(sx / dx)) + 1
+    rows = int(round(sz / dx)) + 1
+    c = np.asarray(center, np.float64)
+    xs = c[0] - 0.5 * (cols - 1) * dx + dx * np.arange(cols)
+    zs = c[2] - 0.5 * (rows - 1) * dx + dx * np.arange(rows)
+    Z, X = np.meshgrid(zs, xs, indexing="ij")
+    pts = np.stack([X.ravel(), np.full(X.size, c[1]), Z.ravel()], 1)
+    idx = builder.add_particles(pts, masses=0.0, radii=0.5 * dx, colors=color)
+    ctl = WaveSurface(idx.start, rows, cols, spacing=dx, rest_height=float(c[1]), speed=speed,
+                      damping=damping, drop_rate=drop_rate, drop_strength=drop_strength,
+                      drop_radius=drop_radius, source_amplitude=source_amplitude,
+                      source_frequency=source_frequency, source_radius=source_radius,
+                      source_path_radius=source_path_radius, source_path_speed=source_path_speed,
+                      seed=seed, name=name)
+    builder.add_controller(ctl)
+    # rows run along +z, cols along +x: grid_triangles faces (x) x (z) = -y; flip to face up
+    tri = grid_triangles(rows, cols)[:, ::-1].copy()
+    uv = np.stack([(X.ravel() - xs[0]) / max(sx, 1e-9), (Z.ravel() - zs[0]) / max(sz, 1e-9)], 1)
+    body = SpringBody(idx, shape=(rows, cols))
+    body.visual = SpringMesh(name, idx.start, rows * cols, tri, uv.astype(np.float32), material,
+                             double_sided=False, grid_shape=(rows, cols))
+    body.controller = ctl
+    return body

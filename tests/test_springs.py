@@ -1,0 +1,294 @@
+"""Spring-mass physics against analytic solutions: two-mass period and damping, hanging
+chain equilibrium, the large-step solver past the explicit limit, colliders, kinematic
+animation, builders' topology and the wave surface's dispersion."""
+
+import math
+
+import numpy as np
+import pytest
+import warp as wp
+
+import sim
+
+
+def two_mass(m1=1.0, m2=3.0, k=100.0, c=0.0, stretch=0.2):
+    b = sim.ModelBuilder(gravity=(0.0, 0.0, 0.0))
+    b.add_particles([[0.0, 0.0, 0.0], [1.0 + stretch, 0.0, 0.0]], masses=[m1, m2])
+    sim.springs_of(b).add([0], [1], stiffness=k, damping=c, rest_length=1.0)
+    return b.finalize("cpu")
+
+
+def record(model, solver_name, fps, substeps, frames, probe, **opts):
+    s = sim.Simulator(model, sim.make_solver(solver_name, model, **opts), fps=fps, substeps=substeps)
+    out = []
+    for _ in range(frames):
+        s.step_frame()
+        out.append(probe(s.state.particle_x.numpy()))
+    return np.asarray(out), s
+
+
+def zero_crossing_period(t, y):
+    """Mean period from upward zero crossings (linear interpolation)."""
+    i = np.flatnonzero((y[:-1] < 0) & (y[1:] >= 0))
+    tc = t[i] - y[i] * (t[i + 1] - t[i]) / (y[i + 1] - y[i])
+    assert len(tc) >= 3, "fewer than 3 oscillations recorded"
+    return float(np.mean(np.diff(tc)))
+
+
+def test_two_mass_period_semi_implicit():
+    m1, m2, k = 1.0, 3.0, 100.0
+    mu = m1 * m2 / (m1 + m2)
+    model = two_mass(m1, m2, k)
+    fps, sub = 200, 5
+    d, s = record(model, "springs", fps, sub, 400, lambda x: x[1, 0] - x[0, 0] - 1.0)
+    t = np.arange(1, 401) / fps
+    period = zero_crossing_period(t, d)
+    assert period == pytest.approx(2 * math.pi * math.sqrt(mu / k), rel=2e-3)
+    # momentum stays zero to rounding: equal and opposite forces (gather, not atomics)
+    v = s.state.particle_v.numpy()
+    assert abs(m1 * v[0, 0] + m2 * v[1, 0]) < 1e-5
+    assert abs(d).max() == pytest.approx(0.2, rel=1e-2)  # undamped: amplitude kept
+
+
+def test_two_mass_damping_decay():
+    m1, m2, k, zeta = 1.0, 3.0, 100.0, 0.05
+    mu = m1 * m2 / (m1 + m2)
+    c = 2 * zeta * math.sqrt(k * mu)
+    model = two_mass(m1, m2, k, c)
+    fps, sub = 500, 4
+    d, _ = record(model, "springs", fps, sub, 1000, lambda x: x[1, 0] - x[0, 0] - 1.0)
+    t = np.arange(1, 1001) / fps
+    wn = math.sqrt(k / mu)
+    wd = wn * math.sqrt(1 - zeta * zeta)
+    assert zero_crossing_period(t, d) == pytest.approx(2 * math.pi / wd, rel=3e-3)
+    # envelope: log of the positive peaks falls with slope -zeta * wn
+    pk = np.flatnonzero((d[1:-1] > d[:-2]) & (d[1:-1] >= d[2:]) & (d[1:-1] > 0)) + 1
+    slope = np.polyfit(t[pk], np.log(d[pk]), 1)[0]
+    assert -slope == pytest.approx(zeta * wn, rel=3e-2)
+
+
+def hanging_chain(n=8, mass=0.8, k=200.0, c=1.0, length=1.0, drag=0.5):
+    b = sim.ModelBuilder(gravity=(0.0, -9.81, 0.0))
+    b.add_drag(linear=drag)
+    body = sim.add_rope(b, (0.0, 2.0, 0.0), (0.0, 2.0 - length, 0.0), n - 1, mass=mass,
+                        stiffness=k, damping=c, pin=(0,))
+    return b.finalize("cpu"), body
+
+
+def chain_extension_error(x, n, mass, k, length):
+    """Max relative error of each spring's extension vs (weight below) / k."""
+    seg = length / (n - 1)
+    m = mass / n  # the pinned top particle carries none of it
+    ext = -np.diff(x[:, 1]) - seg
+    below = (n - 1 - np.arange(n - 1)) * m * 9.81
+    return float(np.max(np.abs(ext - below / k) / (below / k)))
+
+
+def test_hanging_chain_equilibrium_semi_implicit():
+    n, mass, k = 8, 0.8, 200.0
+    model, body = hanging_chain(n, mass, k)
+    assert model.stable_dt() > 1.0 / (60 * 20)
+    x, s = record(model, "springs", 60, 20, 240, lambda x: x)
+    assert chain_extension_error(x[-1], n, mass, k, 1.0) < 5e-3
+    assert np.abs(x[-1][:, 0]).max() < 1e-6  # stays on its vertical line
+
+
+def test_large_step_solver_past_explicit_limit():
+    # a stiff chain: the step is 10x its explicit bound 2/omega_max
+    n, mass, k = 8, 0.8, 2.0e4
+    model, _ = hanging_chain(n, mass, k, c=0.0, drag=0.0)
+    bound = model.stable_dt()
+    fps = 30.0
+    dt = 10.0 * bound
+    substeps = max(1, round(1.0 / (fps * dt)))
+    fps = 1.0 / (substeps * dt)  # exactly 10x past the bound
+    # the reference diverges, and the guard says why and what to do
+    ref = sim.Simulator(model, sim.make_solver("springs", model), fps=fps, substeps=substeps)
+    with pytest.raises(sim.SimulationDiverged, match="explicit bound"):
+        ref.run(200)
+    # the implicit solver is stable and finds the exact static equilibrium
+    x, s = record(model, "springs_implicit", fps, substeps, 150, lambda x: x, cg_iterations=40)
+    assert np.all(np.isfinite(x))
+    assert chain_extension_error(x[-1], n, mass, k, 1.0) < 1e-2
+    assert np.abs(s.state.particle_v.numpy()).max() < 1e-3
+
+
+def test_large_step_solver_keeps_the_two_mass_period():
+    """Two bodies A, B of mass M joined by a soft spring k_s; each carries a satellite of
+    mass m on a stiff spring k_h (the system's stiffest mode). At a step 10x past the
+    explicit bound the satellite mode is unresolved (and damped), while the two-body mode
+    must keep its analytic period 2 pi sqrt(mu / k_s), mu = (M + m) / 2, and oscillate with
+    little loss: an over-damped or velocity-clamped solver fails."""
+    M, m, ks, kh = 1.0, 0.05, 40.0, 1.0e6
+    b = sim.ModelBuilder(gravity=(0.0, 0.0, 0.0))
+    b.add_particles([[-0.2, 0, 0], [0.5, 0, 0], [1.7, 0, 0], [2.2, 0, 0]],  # sA, A, B, sB
+                    masses=[m, M, M, m])
+    sp = sim.springs_of(b)
+    sp.add([1], [2], stiffness=ks, rest_length=1.0)  # stretched by 0.2
+    sp.add([0, 2], [1, 3], stiffness=kh)
+    model = b.finalize("cpu")
+    dt = 10.0 * model.stable_dt()
+    mu = (M + m) / 2
+    period = 2 * math.pi * math.sqrt(mu / ks)
+    assert period / dt > 40  # the soft mode is resolved, the stiff one is not
+    steps = int(4 * period / dt)
+    ref = sim.Simulator(model, sim.make_solver("springs", model), fps=1.0 / dt, substeps=1)
+    with pytest.raises(sim.SimulationDiverged):
+        ref.run(steps)
+    d, _ = record(model, "springs_implicit", 1.0 / dt, 1, steps,
+                  lambda x: x[2, 0] - x[1, 0] - 1.0, cg_iterations=40)
+    t = dt * np.arange(1, steps + 1)
+    assert zero_crossing_period(t, d) == pytest.approx(period, rel=1e-2)
+    # backward Euler keeps (1 + (w dt)^2)^(-1/2) of the amplitude per step
+    w = 2 * math.pi / period
+    kept = (1 + (w * dt) ** 2) ** (-0.5 * period / dt)
+    last = np.abs(d[t > 3 * period]).max()
+    first = np.abs(d[t < period]).max()
+    assert last / first == pytest.approx(kept ** 3, rel=0.1)
+    assert last / first > 0.5
+
+
+def test_implicit_matches_reference_at_small_steps():
+    model = two_mass(stretch=0.1)
+    a, _ = record(model, "springs", 400, 4, 120, lambda x: x.copy())
+    b, _ = record(model, "springs_implicit", 400, 4, 120, lambda x: x.copy(), cg_iterations=8)
+    np.testing.assert_allclose(a, b, atol=3e-3)
+
+
+def test_cloth_drapes_on_sphere_without_penetration():
+    b = sim.ModelBuilder()
+    body = sim.add_cloth_grid(b, corner=(-0.6, 1.0, -0.6), edge_u=(1.2, 0, 0), edge_v=(0, 0, 1.2),
+                              resolution=(9, 9), mass=0.2, stiffness=400.0, bend_stiffness=10.0,
+                              damping=0.2)
+    b.add_sphere_collider((0.0, 0.5, 0.0), 0.3, restitution=0.0, friction=0.5)
+    b.add_ground(restitution=0.0, friction=0.5)
+    model = b.finalize("cpu")
+    s = sim.Simulator(model, sim.make_solver("springs_implicit", model, cg_iterations=20),
+                      fps=30, substeps=2)
+    s.run(45)
+    x = s.state.particle_x.numpy()
+    r = np.linalg.norm(x - [0.0, 0.5, 0.0], axis=1)
+    assert r.min() >= 0.3 + 0.01 - 1e-4  # sphere radius + particle radius
+    assert x[:, 1].min() >= 0.01 - 1e-4
+    centre = x[4 * 9 + 4]
+    assert centre[1] == pytest.approx(0.81, abs=0.02)  # resting on top of the sphere
+    assert x[0, 1] < 0.6  # the corners fell past the sphere's top
+    assert len(body.visual.indices) == 2 * 8 * 8
+
+
+def test_friction_holds_cloth_on_a_slope_box():
+    def slide(friction):
+        b = sim.ModelBuilder(gravity=(3.0, -9.81, 0.0))  # tilted gravity = a slope
+        sim.add_cloth_grid(b, corner=(-0.2, 0.02, -0.2), edge_u=(0.4, 0, 0), edge_v=(0, 0, 0.4),
+                           resolution=(4, 4), mass=0.1, stiffness=300.0, damping=0.1)
+        b.add_box_collider((-5, -1, -5), (5, 0.0, 5), restitution=0.0, friction=friction)
+        model = b.finalize("cpu")
+        s = sim.Simulator(model, sim.make_solver("springs", model), fps=60, substeps=8)
+        s.run(30)
+        return s.state.particle_x.numpy()[:, 0].mean()
+
+    assert slide(0.0) == pytest.approx(0.5 * 3.0 * 0.5**2, rel=2e-2)  # frictionless: a t^2 / 2
+    assert abs(slide(1.0)) < 0.02  # mu g > 3 m/s^2: static
+
+
+def test_kinematic_rail_is_followed():
+    b = sim.ModelBuilder()
+    body = sim.add_cloth_grid(b, corner=(0, 2, 0), edge_u=(1, 0, 0), edge_v=(0, -1, 0),
+                              resolution=(5, 4), mass=0.1, stiffness=20.0, bend_stiffness=1.0,
+                              pin_edge="v_min")
+    motion = sim.Oscillation(amplitude=(0.3, 0.0, 0.0), frequency=0.5)
+    sim.add_kinematic_driver(b, body.pinned, motion)
+    model = b.finalize("cpu")
+    x0 = model.particle_x0.numpy()[body.pinned]
+    s = sim.Simulator(model, sim.make_solver("springs_implicit", model), fps=30, substeps=2)
+    for f in range(1, 16):
+        s.step_frame()
+        x = s.state.particle_x.numpy()[body.pinned]
+        np.testing.assert_allclose(x, x0 + motion(f / 30.0), atol=1e-5)
+    assert np.all(s.state.particle_x.numpy()[~np.isin(np.arange(20), body.pinned), 1] < 2.0)
+
+
+def test_lattice_and_mesh_topology():
+    b = sim.ModelBuilder()
+    body = sim.add_soft_lattice(b, lower=(0, 0, 0), size=(1, 1, 1), resolution=(3, 4, 5))
+    nx, ny, nz = 3, 4, 5
+    edges = (nx - 1) * ny * nz + nx * (ny - 1) * nz + nx * ny * (nz - 1)
+    faces = 2 * ((nx - 1) * (ny - 1) * nz + (nx - 1) * ny * (nz - 1) + nx * (ny - 1) * (nz - 1))
+    assert len(body.springs["edge"]) == edges
+    assert len(body.springs["diagonal"]) == faces + 4 * (nx - 1) * (ny - 1) * (nz - 1)
+    # the surface faces outward: every face normal points away from the centre
+    model = b.finalize("cpu")
+    x = model.particle_x0.numpy()
+    tri = body.visual.indices
+    n = np.cross(x[tri[:, 1]] - x[tri[:, 0]], x[tri[:, 2]] - x[tri[:, 0]])
+    assert np.all(np.sum(n * (x[tri].mean(1) - x.mean(0)), 1) > 0)
+    # a closed mesh: E = V + F - 2 springs
+    from tests.test_normals import uv_sphere
+
+    pts, tris = uv_sphere(1.0, 6, 8)
+    b2 = sim.ModelBuilder()
+    mb = sim.add_mesh_springs(b2, pts, tris, bend_stiffness=10.0)
+    assert len(mb.springs["edge"]) == len(pts) + len(tris) - 2
+    assert len(mb.springs["bend"]) == len(mb.springs["edge"])  # one per interior edge
+
+
+def test_stable_dt_and_energy():
+    model = two_mass(1.0, 1.0, 100.0, stretch=0.3)
+    s = sim.find_springs(model)
+    assert s.stable_dt(model) == pytest.approx(2 / math.sqrt(100 / 0.5), rel=1e-6)
+    assert s.energy(model, model.state()) == pytest.approx(0.5 * 100 * 0.09, rel=1e-5)
+    with pytest.raises(ValueError, match="two different"):
+        sim.springs_of(sim.ModelBuilder()).add([1], [1], stiffness=1.0)
+
+
+def test_energy_conserved_by_semi_implicit():
+    model = two_mass(1.0, 2.0, 50.0, stretch=0.2)
+    sm = sim.Simulator(model, sim.make_solver("springs", model), fps=100, substeps=10)
+    e0 = sm.diagnostics()["energy"]
+    es = []
+    for _ in range(100):
+        sm.step_frame()
+        es.append(sm.diagnostics()["energy"])
+    # symplectic Euler: the energy error is bounded by O(omega dt) and does not drift
+    wdt = math.sqrt(50.0 / (2.0 / 3.0)) * 1e-3
+    err = np.abs(np.asarray(es) - e0) / e0
+    assert err.max() < wdt
+    assert err[-30:].max() < 1.2 * err[:30].max()
+
+
+def test_wave_standing_mode_period():
+    """A (1, 0) standing mode of the reflecting square: cos(pi (i + 1/2) / N) is an exact
+    eigenvector of the discrete Laplacian with eigenvalue (2 - 2 cos(pi / N)) / dx^2."""
+    b = sim.ModelBuilder()
+    body = sim.add_wave_surface(b, size=(1.0, 1.0), resolution=17, speed=1.0, damping=0.0,
+                                drop_rate=0.0)
+    model = b.finalize("cpu")
+    ctl = body.controller
+    N, dx = ctl.cols, ctl.spacing
+    s = sim.Simulator(model, sim.make_solver("springs", model), fps=60, substeps=1)
+    x = s.state.particle_x.numpy()
+    mode = 0.01 * np.cos(np.pi * (np.arange(N) + 0.5) / N)
+    x[:, 1] = np.tile(mode, ctl.rows)
+    s.state.particle_x.assign(wp.array(x, dtype=wp.vec3))
+    probe = []
+    for _ in range(600):
+        s.step_frame()
+        probe.append(s.state.particle_x.numpy()[0, 1])
+    w = ctl.speed * math.sqrt(2 - 2 * math.cos(math.pi / N)) / dx
+    period = zero_crossing_period(np.arange(1, 601) / 60.0, np.asarray(probe))
+    assert period == pytest.approx(2 * math.pi / w, rel=1e-2)
+
+
+def test_wave_drops_are_seeded_and_damped():
+    def run(seed):
+        b = sim.ModelBuilder()
+        sim.add_wave_surface(b, size=(1.0, 1.0), resolution=12, drop_rate=30.0, damping=1.0,
+                             seed=seed)
+        model = b.finalize("cpu")
+        s = sim.Simulator(model, fps=30, substeps=1)
+        s.run(10)
+        return s.state.particle_x.numpy()[:, 1]
+
+    a, b_, c = run(1), run(1), run(2)
+    assert np.array_equal(a, b_) and not np.array_equal(a, c)
+    assert np.abs(a).max() > 1e-4
