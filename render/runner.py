@@ -130,7 +130,8 @@ def run_shot(shot: Shot, opts: RunOptions) -> RunSummary:
     if usd_on:
         from .usd import UsdWriter
 
-        usd = UsdWriter(out / f"{shot.name}.{usd_fmt}", shot.fps, resume=opts.resume)
+        usd = UsdWriter(out / f"{shot.name}.{usd_fmt}", shot.fps, resume=opts.resume,
+                        aspect=width / height)
     stats_rows: list[dict] = []
     stats_path = out / "stats.csv"
     if opts.resume and stats_on and stats_path.exists():
