@@ -253,6 +253,7 @@ class Frame:
     graph: SceneGraphRef | None = None
     background: tuple[float, float, float] = (0.02, 0.02, 0.03)
     device: object = None
+    hidden_surface: str = "zbuffer"  # "zbuffer" or "painter" ([render] hidden_surface)
 
     def material(self, name: str | None) -> Material:
         if name is not None and name in self.materials:

@@ -315,7 +315,8 @@ class Shot:
             camera = camera(s.time)
         f = Frame(index=s.frame, time=s.time, camera=camera, lights=self.look.lights,
                   materials=self.look.materials, background=self.look.background,
-                  device=self.model.device)
+                  device=self.model.device,
+                  hidden_surface=self.render_settings.hidden_surface)
         for obj in self.visuals:
             for d in drawables_for(obj, self.model, s.state, self.draw_context):
                 if isinstance(d, MeshDrawable):

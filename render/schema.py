@@ -95,6 +95,8 @@ class RenderSection(Section):
     samples: int = Field(1, ge=1, le=8, description="supersampling factor per axis")
     background: RGB = (0.02, 0.02, 0.03)
     renderer: Literal["software", "gl", "none"] = "software"
+    hidden_surface: Literal["zbuffer", "painter"] = Field(
+        "zbuffer", description="software rasterizer: z-buffer or painter's algorithm (depth sort)")
 
     @field_validator("resolution")
     @classmethod
