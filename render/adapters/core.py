@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 from sim.core.visuals import ColliderVisual, ParticleGroup
 
 from ..frame import PointSetDrawable
@@ -27,8 +29,32 @@ def _(obj: ParticleGroup, model, state, ctx) -> list:
     ]
 
 
+GROUND_SIZE = 100.0  # [m] edge of the drawn ground square (the collider is infinite)
+
+
+def collider_mesh(obj: ColliderVisual):
+    """The primitive mesh (host arrays) of a collider, in world space."""
+    from .. import primitives as P
+
+    if obj.type == "ground":
+        return P.plane(GROUND_SIZE, subdivisions=16, y=float(obj.height))
+    if obj.type == "sphere":
+        m = np.eye(4)
+        m[:3, 3] = obj.center
+        return P.sphere(float(obj.radius), segments=48, rings=24).transformed(m)
+    if obj.type == "box":
+        return P.box(obj.lower, obj.upper)
+    raise ValueError(f"collider {obj.name}: unknown type {obj.type!r} (ground, sphere, box)")
+
+
 @drawables_for.register
 def _(obj: ColliderVisual, model, state, ctx) -> list:
-    # Collider shapes become meshes once the primitive meshes exist (rasterizer issue);
-    # until then colliders act but are not drawn.
-    return []
+    # static: built and uploaded once per shot, then reused every frame
+    key = f"collider_mesh:{obj.name}"
+    cache = ctx.cache if ctx is not None else {}
+    if key not in cache:
+        from ..primitives import mesh_drawable
+
+        cache[key] = mesh_drawable(obj.name, collider_mesh(obj), device=model.device,
+                                   material=obj.material or "default")
+    return [cache[key]]
