@@ -13,8 +13,8 @@ pxr = pytest.importorskip("pxr")
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade  # noqa: E402
 
 from render.camera import look_at  # noqa: E402
-from render.frame import (Camera, Frame, Light, LightKind, Material, MeshDrawable,  # noqa: E402
-                          PointSetDrawable, SceneGraphRef)
+from render.frame import (Camera, Frame, Light, LightKind, LineSetDrawable,  # noqa: E402
+                          Material, MeshDrawable, PointSetDrawable, SceneGraphRef)
 from render.usd import UsdWriter, roughness_from_shininess, validate  # noqa: E402
 from render.usd import _convert as C  # noqa: E402
 
@@ -135,9 +135,11 @@ def written(tmp_path):
         g = car_graph(i / 24.0, wheel, body)
         cam = Camera(eye=(0, 1 + i, 5), target=(0, 0.5, 0))
         f = make_frame(i, points=[sparks, dust], meshes=[cloth, rocks, wheel], graph=g, camera=cam)
+        f.lines.append(LineSetDrawable("springs", _v3(RNG.random((4, 3))),
+                                       _f([0, 1, 1, 2, 2, 3], wp.int32), color=(1, 0, 0)))
         record.append({"sparks": sparks.positions.numpy().copy(), "alive": alive,
                        "dust": dust.positions.numpy().copy(), "cloth": cloth.points.numpy().copy(),
-                       "graph": g, "camera": cam})
+                       "graph": g, "camera": cam, "lines": f.lines[0].points.numpy().copy()})
         w.write(f)
     w.close()
     return path, record
@@ -481,3 +483,49 @@ def test_engine_scene_graph_world_matrices_match_usd(tmp_path):
             k = g.names.index(name)
             np.testing.assert_allclose(np_matrix(xc.GetLocalToWorldTransform(prim)), world[k],
                                        atol=1e-5, err_msg=f"{name} frame {i}")
+
+
+def test_line_sets_become_linear_curves(written):
+    path, rec = written
+    stage = Usd.Stage.Open(str(path))
+    curves = UsdGeom.BasisCurves(stage.GetPrimAtPath("/World/springs"))
+    assert curves.GetTypeAttr().Get() == UsdGeom.Tokens.linear
+    for i, r in enumerate(rec):
+        np.testing.assert_array_equal(np.array(curves.GetPointsAttr().Get(i)),
+                                      r["lines"][[0, 1, 1, 2, 2, 3]])
+        assert list(curves.GetCurveVertexCountsAttr().Get(i)) == [2, 2, 2]
+    col = UsdGeom.PrimvarsAPI(curves).GetPrimvar("displayColor").Get(0)
+    assert tuple(col[0]) == (1, 0, 0)
+
+
+def test_resume_with_graph_instancer_and_looks(tmp_path):
+    """A resumed writer reopens every kind of prim and keeps the stage valid."""
+    path = tmp_path / "resume.usdc"
+    wheel, body = box_mesh("wheel"), box_mesh("body")
+    n = 12
+    worlds = {}
+    for lo, hi, resume in ((0, 2, False), (2, 4, True)):
+        w = UsdWriter(path, fps=24, instancer=["sparks"], resume=resume)
+        for i in range(lo, hi):
+            g = car_graph(i / 24.0, wheel, body)
+            worlds[i] = world_oracle(g)
+            f = make_frame(i, points=[particle_set(n, np.arange(n) % 3 != i % 3, i)],
+                           meshes=[box_mesh("cloth", deforming=True, offset=i)], graph=g)
+            w.write(f)
+        w.close()
+    stage = Usd.Stage.Open(str(path))
+    assert validate(stage).errors == [], str(validate(stage))
+    assert (stage.GetStartTimeCode(), stage.GetEndTimeCode()) == (0, 3)
+    wheel_prim = stage.GetPrimAtPath("/World/Graph/car/wheel_fl")
+    assert len(UsdGeom.Xformable(wheel_prim).GetOrderedXformOps()) == 3
+    refs = stage.GetPrimAtPath("/World/Graph/car/wheel_fl/geom").GetPrimStack()[0]
+    assert len(refs.referenceList.GetAddedOrExplicitItems()) == 1
+    for i, world in worlds.items():
+        got = np_matrix(UsdGeom.Xformable(wheel_prim).ComputeLocalToWorldTransform(
+            Usd.TimeCode(i)))
+        np.testing.assert_allclose(got, world[2], atol=1e-5)
+    inst = UsdGeom.PointInstancer(stage.GetPrimAtPath("/World/sparks"))
+    np.testing.assert_array_equal(np.array(inst.GetInvisibleIdsAttr().Get(3)),
+                                  np.flatnonzero(np.arange(n) % 3 == 0))
+    cloth = UsdGeom.Mesh(stage.GetPrimAtPath("/World/cloth"))
+    assert np.array(cloth.GetPointsAttr().Get(3)).min() == 3.0

@@ -84,7 +84,7 @@ class StageAuthor:
             path, k = f"/World/{base}", 1
             taken = set(self._names.values()) | {"/World/Looks", "/World/Lights", "/World/Camera",
                                                  "/World/Graph", "/World/Prototypes"}
-            while path in taken or (self.stage.GetPrimAtPath(path) and kind == "new"):
+            while path in taken:
                 path, k = f"/World/{base}_{k}", k + 1
             self._names[key] = path
         return self._names[key]
@@ -143,6 +143,8 @@ class StageAuthor:
                 self.points(name, arrays, mat, t)
         for name, arrays, mat, deforming, double_sided in item["meshes"]:
             self.mesh(name, arrays, mat, deforming, double_sided, t)
+        for name, arrays in item.get("lines", ()):
+            self.lines(name, arrays, t)
         if item.get("graph") is not None:
             self.graph(item["graph"], t)
         self._prev_t = t
@@ -413,6 +415,24 @@ class StageAuthor:
             self._mesh_geometry(mesh, a, tc, first, double_sided)
         self._xform_op(mesh, a["world"], t)
 
+    def lines(self, name: str, a: dict, t: int) -> None:
+        """Line segments as linear ``BasisCurves`` (two vertices per curve)."""
+        path = self._path_for("lines", name)
+        curves = UsdGeom.BasisCurves(self.stage.GetPrimAtPath(path))
+        tc = Usd.TimeCode(t)
+        if not curves:
+            curves = UsdGeom.BasisCurves.Define(self.stage, path)
+            curves.CreateTypeAttr(UsdGeom.Tokens.linear)
+            curves.CreateWidthsAttr().Set(Vt.FloatArray([a["width"]]))
+            curves.SetWidthsInterpolation(UsdGeom.Tokens.constant)
+        p = a["points"]
+        self.held(curves.CreateCurveVertexCountsAttr(), p.shape[0] // 2,
+                  Vt.IntArray.FromNumpy(np.full(p.shape[0] // 2, 2, np.int32)), t)
+        curves.CreatePointsAttr().Set(Vt.Vec3fArray.FromNumpy(p), tc)
+        curves.CreateExtentAttr().Set(Vt.Vec3fArray.FromNumpy(C.points_extent(p)), tc)
+        self._primvar(curves, "displayColor", a["colors"], tc)
+        self._xform_op(curves, a["world"], t)
+
     # -- scene graph -------------------------------------------------------------------
     def graph(self, g: dict, t: int) -> None:
         if self._graph is None:
@@ -480,13 +500,15 @@ class _GraphAuthor:
             path = f"{parent}/{nm}"
             self.paths[i] = path
             xf = UsdGeom.Xform.Define(stage, path)
-            xf.AddTranslateOp()
-            xf.AddOrientOp()
-            xf.AddScaleOp()
+            if not xf.GetOrderedXformOps():  # (a resumed file has them already)
+                xf.AddTranslateOp()
+                xf.AddOrientOp()
+                xf.AddScaleOp()
             if proto[i] >= 0:
                 geom = UsdGeom.Xform.Define(stage, f"{path}/geom")
                 ppath, mat = self.proto_paths[proto[i]]
-                geom.GetPrim().GetReferences().AddInternalReference(ppath)
+                if not geom.GetPrim().HasAuthoredReferences():
+                    geom.GetPrim().GetReferences().AddInternalReference(ppath)
                 geom.GetPrim().SetInstanceable(True)
                 author._bind(geom.GetPrim(), mat)  # bound on the instance: inherited inside
         self.instancers = {}
@@ -495,7 +517,8 @@ class _GraphAuthor:
             path = f"/World/Graph/{C.prim_name(g['prototypes'][k]['name'])}_instances"
             inst, protos = author._instancer(path)
             proto_prim = UsdGeom.Xform.Define(stage, f"{protos}/{ppath.rsplit('/', 1)[1]}")
-            proto_prim.GetPrim().GetReferences().AddInternalReference(ppath)
+            if not proto_prim.GetPrim().HasAuthoredReferences():
+                proto_prim.GetPrim().GetReferences().AddInternalReference(ppath)
             author._bind(proto_prim.GetPrim(), mat)
             inst.CreatePrototypesRel().SetTargets([proto_prim.GetPath()])
             author._seal(protos)

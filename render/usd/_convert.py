@@ -216,6 +216,23 @@ def mesh_arrays(m: MeshDrawable, *, geometry: bool = True) -> dict[str, np.ndarr
     return out
 
 
+def line_arrays(ls, width_scale: float = 0.01) -> dict[str, np.ndarray]:
+    """Segment end points (2 per line, expanded from the indices) and per-vertex colors.
+
+    ``LineSetDrawable.width`` is in pixels; USD widths are in scene units, so the exported
+    width is ``width * width_scale`` [m].
+    """
+    pts = np.asarray(_np(ls.points), np.float32).reshape(-1, 3)
+    idx = np.asarray(_np(ls.indices), np.int64).reshape(-1)
+    if idx.size % 2:
+        raise ValueError(f"line set '{ls.name}': indices length {idx.size} is not even")
+    cols = _np(ls.colors)
+    cols = (np.broadcast_to(np.asarray(ls.color, np.float32), pts.shape) if cols is None
+            else np.asarray(cols, np.float32).reshape(-1, 3))
+    return {"points": np.ascontiguousarray(pts[idx]), "colors": np.ascontiguousarray(cols[idx]),
+            "width": float(ls.width) * width_scale, "world": np.asarray(ls.world, np.float64)}
+
+
 # -- look ---------------------------------------------------------------------------------
 def camera_params(cam: Camera, aspect: float) -> dict:
     """USD camera attributes of a Kinema camera (camera-to-world as a column-vector matrix)."""

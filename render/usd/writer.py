@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from ..frame import Frame
-from ._convert import mesh_arrays, point_set_arrays
+from ._convert import line_arrays, mesh_arrays, point_set_arrays
 
 __all__ = ["UsdWriter", "point_set_arrays"]
 
@@ -144,7 +144,8 @@ class UsdWriter:
         return {"index": int(frame.index), "materials": mats,
                 "camera": dataclasses.replace(frame.camera) if frame.camera else None,
                 "lights": [dataclasses.replace(li) for li in frame.lights],
-                "points": points, "meshes": meshes, "graph": graph}
+                "points": points, "meshes": meshes, "graph": graph,
+                "lines": [(ls.name, line_arrays(ls)) for ls in frame.lines]}
 
     def _graph_payload(self, g) -> dict:
         n = len(g.names)
