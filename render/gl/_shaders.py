@@ -206,20 +206,24 @@ uniform int shading;
 in vec3 g_position[];
 in vec3 g_normal[];
 in vec3 g_color[];
+uniform int two_sided;
 out vec3 v_position;
 out vec3 v_normal;
 out vec3 v_color;
+flat out vec3 v_flat_back;  // flat shade of the back side (two-sided drawing flips n)
 void main() {
-    vec3 fc = vec3(0.0);
+    vec3 fc = vec3(0.0), bc = vec3(0.0);
     if (shading == 0) {
         vec3 p = (g_position[0] + g_position[1] + g_position[2]) / 3.0;
         vec3 n = safe_normalize(cross(g_position[1] - g_position[0], g_position[2] - g_position[0]));
         vec3 kd = (g_color[0] + g_color[1] + g_color[2]) / 3.0;
         fc = shade(p, n, view_vector(p), kd);
+        if (two_sided != 0) bc = shade(p, -n, view_vector(p), kd);
     }
     for (int i = 0; i < 3; ++i) {
         v_position = g_position[i];
         v_normal = g_normal[i];
+        v_flat_back = bc;
         v_color = shading == 0 ? fc : g_color[i];
         gl_Position = gl_in[i].gl_Position;
         EmitVertex();
@@ -231,9 +235,11 @@ void main() {
 MESH_FS = HEADER + LIGHTING + """
 uniform int shading;
 uniform int two_sided;
+uniform int blended;
 in vec3 v_position;
 in vec3 v_normal;
 in vec3 v_color;
+flat in vec3 v_flat_back;
 out vec4 f_color;
 // Hooks for the mapping issue (textures, cube maps, bump maps) go here: sample the maps
 // and replace kd / n before shade().
@@ -243,8 +249,10 @@ void main() {
         vec3 n = normalize(v_normal);
         if (two_sided != 0 && !gl_FrontFacing) n = -n;
         rgb = shade(v_position, n, view_vector(v_position), v_color);
+    } else if (shading == 0 && two_sided != 0 && !gl_FrontFacing) {
+        rgb = v_flat_back;
     }
-    f_color = vec4(rgb, m_alpha);
+    f_color = vec4(rgb, blended != 0 ? m_alpha : 1.0);  // opaque surfaces store alpha 1
 }
 """
 

@@ -269,12 +269,17 @@ class GLRenderer:
         slot.pos.upload(mesh.points)
         if mesh.normals is not None:
             slot.nrm.upload(mesh.normals)
-        else:  # geometric vertex normals, recomputed when the mesh deforms
-            if slot.normals_cache is None or mesh.deforming:
-                p = mesh.points.numpy()
-                tris = mesh.indices.numpy().reshape(-1, 3)
-                slot.normals_cache = vertex_normals(p, tris)
-            slot.nrm.write_host(slot.normals_cache)
+        else:  # the engine's normals module, as the software rasterizer (on the device)
+            if slot.normals_cache is None or slot.normals_cache[0] is not mesh.indices:
+                from sim.springs.normals import VertexNormals
+
+                vn = VertexNormals(mesh.indices, nv, device=mesh.points.device)
+                slot.normals_cache = (mesh.indices, vn, vn.allocate(), None)
+            idx, vn, out, last = slot.normals_cache
+            if last is None or mesh.deforming:
+                vn.compute(mesh.points, out)
+                slot.normals_cache = (idx, vn, out, True)
+            slot.nrm.upload(out)
         if mesh.colors is not None:
             slot.col.upload(mesh.colors)
         else:
@@ -314,6 +319,9 @@ class GLRenderer:
             self._set(prog, "model", _mat_bytes(mesh.world))
             self._set(prog, "shading", int(mat.shading))
             self._set(prog, "two_sided", 0 if mat.cull_backfaces else 1)
+            self._set(prog, "blended", 0 if blend is None else 1)
+            # as the software blend stage: blended surfaces write depth only if asked to
+            self.fbo.depth_mask = bool(mat.params.get("depth_write", blend is None))
             if mat.cull_backfaces:
                 self.ctx.enable(_CULL_FACE)  # counter-clockwise front faces
             else:
@@ -327,6 +335,7 @@ class GLRenderer:
             slot.vao.render(mode=0x0004, vertices=ni, instances=ninst)
         self.ctx.disable(_BLEND)
         self.ctx.disable(_CULL_FACE)
+        self.fbo.depth_mask = True
 
     def draw_lines(self, frame: Frame, view, proj) -> None:
         prog = self.lines_prog

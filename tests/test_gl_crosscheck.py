@@ -1,0 +1,147 @@
+"""Software rasterizer vs GL renderer on the same mesh Frames (issue 8 cross-checks):
+every shading mode x every light type (both reflection models for the lit modes), two-sided
+surfaces, blending, instancing, meshes mixed with particles. Criterion: PSNR >= 35 dB and
+>= 99 % of pixels within 4/255 at the same SSAA factor."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import warp as wp
+
+from render import primitives
+from render.frame import (Camera, Frame, Light, LightKind, Material, PointSetDrawable,
+                          Reflection, Shading)
+from render.gl import GLRenderer, create_context
+from render.raster import Rasterizer
+
+W, H, SAMPLES = 64, 48, 2
+
+
+@pytest.fixture(scope="module")
+def gl_ctx():
+    return create_context()
+
+
+def agreement(a, b):
+    d = a[..., :3].astype(np.float64) - b[..., :3]
+    mse = float(np.mean(d ** 2))
+    psnr = float("inf") if mse == 0 else 10 * np.log10(255.0 ** 2 / mse)
+    return psnr, float(np.mean(np.abs(d).max(axis=-1) <= 4))
+
+
+def rot_y(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0, s, 0], [0, 1, 0, 0], [-s, 0, c, 0], [0, 0, 0, 1]], np.float32)
+
+
+def translate(x, y, z):
+    m = np.eye(4, dtype=np.float32)
+    m[:3, 3] = (x, y, z)
+    return m
+
+
+LIGHTS = {
+    "ambient": [Light(kind=LightKind.AMBIENT, ambient=(0.5, 0.45, 0.4))],
+    "point": [Light(kind=LightKind.AMBIENT, ambient=(0.1, 0.1, 0.1)),
+              Light(kind=LightKind.POINT, position=(1.5, 2.5, 2.5), attenuation=(1.0, 0.1, 0.05))],
+    "directional": [Light(kind=LightKind.DIRECTIONAL, direction=(-0.6, -1.0, -0.5),
+                          ambient=(0.1, 0.1, 0.1), diffuse=(0.9, 0.85, 0.8))],
+    "spot": [Light(kind=LightKind.AMBIENT, ambient=(0.05, 0.05, 0.05)),
+             Light(kind=LightKind.SPOT, position=(0.3, 3.0, 1.5), direction=(-0.1, -1.0, -0.5),
+                   spot_cutoff=0.6, spot_exponent=5.0, attenuation=(1.0, 0.0, 0.03))],
+}
+
+
+def mesh_frame(shading, reflection, lights, *, two_sided=False):
+    mat = Material("m", ka=(0.3, 0.3, 0.3), kd=(0.7, 0.5, 0.3), ks=(0.4, 0.4, 0.4),
+                   shininess=20.0, emission=(0.02, 0.01, 0.0), shading=shading,
+                   reflection=reflection, cull_backfaces=not two_sided)
+    ground = Material("g", ka=(0.2, 0.2, 0.2), kd=(0.3, 0.6, 0.4), ks=(0.1, 0.1, 0.1),
+                      shading=shading, reflection=reflection, cull_backfaces=not two_sided)
+    rng = np.random.default_rng(1)
+    sph = primitives.sphere(0.55, segments=20, rings=10)
+    colors = rng.uniform(0.3, 1.0, (sph.points.shape[0], 3)).astype(np.float32)
+    meshes = [
+        primitives.mesh_drawable("ball", sph, material="m", world=translate(-0.5, 0.55, 0.0),
+                                 colors=colors),
+        primitives.mesh_drawable("box", primitives.cube(0.7), material="m",
+                                 world=translate(0.7, 0.35, -0.2) @ rot_y(0.6)),
+        primitives.mesh_drawable("ground", primitives.plane(4.0, subdivisions=4), material="g"),
+    ]
+    cam = Camera(eye=(0.5, 1.8, 3.2), target=(0.0, 0.3, 0.0))
+    return Frame(0, 0.0, cam, lights, {"m": mat, "g": ground}, meshes=meshes,
+                 background=(0.05, 0.05, 0.08))
+
+
+def check(frame, gl_ctx, *, min_psnr=35.0, min_within=0.99):
+    a = Rasterizer(W, H, samples=SAMPLES).render(frame)
+    b = GLRenderer(W, H, samples=SAMPLES, ctx=gl_ctx).render(frame)
+    psnr, within = agreement(a, b)
+    assert psnr >= min_psnr and within >= min_within, (psnr, within)
+    return a, b
+
+
+CASES = [(s, r, l) for s in (Shading.FLAT, Shading.GOURAUD, Shading.PHONG)
+         for r in (Reflection.PHONG, Reflection.BLINN_PHONG) for l in LIGHTS]
+CASES += [(Shading.UNLIT, Reflection.BLINN_PHONG, l) for l in LIGHTS]
+
+
+@pytest.mark.parametrize("shading,reflection,light", CASES,
+                         ids=[f"{s.name.lower()}-{r.name.lower()}-{l}" for s, r, l in CASES])
+def test_meshes_software_vs_gl(gl_ctx, shading, reflection, light):
+    a, b = check(mesh_frame(shading, reflection, LIGHTS[light]), gl_ctx)
+    assert (np.abs(a[..., :3].astype(int) - a[0, 0, :3]).max(-1) > 8).mean() > 0.3  # drawn
+
+
+@pytest.mark.parametrize("shading", [Shading.FLAT, Shading.PHONG])
+def test_two_sided_from_below(gl_ctx, shading):
+    """Culling off, the ground seen from below: both renderers flip the normal of back
+    faces (and flat shading its face normal)."""
+    fr = mesh_frame(shading, Reflection.BLINN_PHONG, LIGHTS["point"], two_sided=True)
+    fr.lights = [Light(kind=LightKind.POINT, position=(0.0, -1.5, 1.0))]
+    fr.camera = Camera(eye=(0.3, -1.5, 2.5), target=(0.0, 0.0, 0.0))
+    check(fr, gl_ctx)
+
+
+@pytest.mark.parametrize("blend,equation", [(("SRC_ALPHA", "ONE_MINUS_SRC_ALPHA"), "add"),
+                                            (("ONE", "ONE"), "add"),
+                                            (("ONE", "ONE_MINUS_SRC_ALPHA"), "add"),
+                                            (("ONE", "ONE"), "max")])
+def test_blended_quads_over_meshes(gl_ctx, blend, equation):
+    fr = mesh_frame(Shading.PHONG, Reflection.BLINN_PHONG, LIGHTS["directional"])
+    glass = Material("glass", kd=(0.2, 0.4, 0.9), ks=(0.5, 0.5, 0.5), alpha=0.4,
+                     shading=Shading.PHONG, blend=blend, blend_equation=equation,
+                     cull_backfaces=False)
+    fr.materials["glass"] = glass
+    quad = np.array([[1, 0, 0, 0], [0, 0, -1, 0], [0, 1, 0, 0], [0, 0, 0, 1]], np.float32)
+    for i, z in enumerate((0.9, 0.5)):
+        fr.meshes.append(primitives.mesh_drawable(f"pane{i}", primitives.plane(1.2),
+                                                  material="glass",
+                                                  world=translate(0.15 * i, 0.6, z) @ quad))
+    check(fr, gl_ctx)
+
+
+def test_instanced_meshes_and_particles(gl_ctx):
+    """Instances, meshes and sphere impostors depth-tested against each other."""
+    fr = mesh_frame(Shading.PHONG, Reflection.PHONG, LIGHTS["point"])
+    inst = np.stack([translate(x, 0.25, 0.8) for x in (-0.8, 0.0, 0.8)])
+    fr.meshes.append(primitives.mesh_drawable("studs", primitives.cylinder(0.15, 0.5),
+                                              material="m", instances=inst))
+    rng = np.random.default_rng(2)
+    n = 40
+    pos = rng.uniform([-1.2, 0.0, -1.0], [1.2, 1.2, 1.0], (n, 3)).astype(np.float32)
+    fr.points = [PointSetDrawable(
+        "p", wp.array(pos, dtype=wp.vec3), wp.array(rng.uniform(0.05, 0.15, n).astype(np.float32)),
+        wp.array(rng.uniform(0.2, 1, (n, 3)).astype(np.float32), dtype=wp.vec3),
+        material="m")]
+    check(fr, gl_ctx)
+
+
+def test_derived_normals_agree(gl_ctx):
+    """A mesh without normals: both renderers use the engine's normals module."""
+    fr = mesh_frame(Shading.PHONG, Reflection.BLINN_PHONG, LIGHTS["point"])
+    fr.meshes = [primitives.mesh_drawable("torus", primitives.torus(0.6, 0.25, segments=24),
+                                          material="m", with_normals=False,
+                                          world=translate(0, 0.5, 0))]
+    check(fr, gl_ctx)
