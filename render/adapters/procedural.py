@@ -1,0 +1,129 @@
+"""Adapters of procedural animation: emitters as point sets (size, opacity, stable ids),
+terrain as a mesh, the scene graph as instanced prototype meshes plus a SceneGraphRef
+(hierarchy and symbol table for USD), the car's path as a line set."""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from sim.procedural.emitters import Emitter
+from sim.procedural.scenegraph import SceneGraph
+from sim.procedural.schema import PathVisual
+from sim.procedural.terrain import Terrain
+
+from .. import primitives
+from ..frame import LightKind, LineSetDrawable, PointSetDrawable, SceneGraphRef
+from . import drawables_for
+
+# unit prototypes of the symbol table: the graph's scale gives them their size
+_SHAPES = {
+    "cylinder": lambda: primitives.cylinder(1.0, 1.0, segments=16),
+    "cube": lambda: primitives.cube(1.0),
+    "sphere": lambda: primitives.sphere(1.0, segments=16, rings=8),
+    "cone": lambda: primitives.cone(1.0, 1.0, segments=16),
+}
+
+
+@drawables_for.register
+def _(obj: Emitter, model, state, ctx) -> list:
+    ex = state.extra
+    return [PointSetDrawable(
+        name=obj.name,
+        positions=state.particle_x,
+        radii=ex["particle_size"],
+        colors=state.particle_color,
+        opacity=ex["particle_opacity"],
+        alive=state.particle_alive,
+        ids=ex["particle_id"],
+        velocities=state.particle_v,
+        attributes={"age": state.particle_age, "lifetime": ex["particle_lifetime"]},
+        material=getattr(obj, "material", None) or "particles",
+        start=obj.start,
+        count=obj.capacity,
+    )]
+
+
+@drawables_for.register
+def _(obj: Terrain, model, state, ctx) -> list:
+    key = f"procedural.terrain.{id(obj)}"
+    mesh = ctx.cache.get(key)
+    if mesh is None:
+        pts, idx, nrm = obj.mesh(device=model.device)
+        uv = np.zeros((len(pts), 2), np.float32)
+        data = primitives.MeshData(pts, nrm.astype(np.float32), uv, idx)
+        mesh = primitives.mesh_drawable(obj.name, data, device=model.device,
+                                        material=obj.material or "default")
+        ctx.cache[key] = mesh
+    return [mesh]
+
+
+@drawables_for.register
+def _(obj: PathVisual, model, state, ctx) -> list:
+    key = f"procedural.path.{id(obj)}"
+    lines = ctx.cache.get(key)
+    if lines is None:
+        s = np.linspace(0.0, obj.path.length, 257 if obj.path.closed else 256)
+        pts = obj.path.position(s).astype(np.float32) + np.array([0, 0.01, 0], np.float32)
+        idx = np.stack([np.arange(len(pts) - 1), np.arange(1, len(pts))], 1).ravel()
+        lines = LineSetDrawable(obj.name, wp.array(pts, dtype=wp.vec3, device=model.device),
+                                wp.array(idx.astype(np.int32), dtype=wp.int32, device=model.device),
+                                color=obj.color)
+        ctx.cache[key] = lines
+    return [lines]
+
+
+def _prototype_meshes(g: SceneGraph, device, ctx) -> list:
+    key = f"procedural.protos.{id(g)}"
+    meshes = ctx.cache.get(key)
+    if meshes is None:
+        meshes = []
+        for k, p in enumerate(g.prototypes):
+            if p.shape == "mesh":
+                data = primitives.MeshData(np.asarray(p.points, np.float32),
+                                           np.zeros_like(np.asarray(p.points, np.float32)),
+                                           np.zeros((len(p.points), 2), np.float32),
+                                           np.asarray(p.indices, np.int32).ravel())
+                m = primitives.mesh_drawable(p.name, data, device=device, with_normals=False,
+                                             material=p.material or "default")
+            else:
+                m = primitives.mesh_drawable(p.name, _SHAPES[p.shape](), device=device,
+                                             material=p.material or "default")
+            m.instances = g.instance_world[k]  # aliases the graph's device array
+            meshes.append(m)
+        ctx.cache[key] = meshes
+    return meshes
+
+
+def _follow_lights(g: SceneGraph, ctx) -> None:
+    """Lights named by nodes take the node's world position and -z direction."""
+    if not g.lights:
+        return
+    shot = ctx.shot
+    for light in shot.look.lights:
+        node = g.lights.get(light.name)
+        if node is None:
+            continue
+        w = g._world_of(node)
+        light.position = tuple(float(v) for v in w[:3, 3])
+        if light.kind in (LightKind.DIRECTIONAL, LightKind.SPOT):
+            d = -w[:3, 2]
+            light.direction = tuple(float(v) for v in d / np.linalg.norm(d))
+
+
+@drawables_for.register
+def _(obj: SceneGraph, model, state, ctx) -> list:
+    meshes = _prototype_meshes(obj, model.device, ctx)
+    _follow_lights(obj, ctx)
+    ref = SceneGraphRef(
+        names=list(obj.names),
+        parents=obj.parent_np,
+        translate=obj.translate.astype(np.float32),
+        orient=obj.orient.astype(np.float32),
+        scale=obj.scale.astype(np.float32),
+        prototype=obj.prototype_np,
+        prototypes=meshes,
+        world=obj.world_numpy(),
+        animated=obj.animated,
+    )
+    return [ref, *[m for m in meshes if m.instances is not None and m.instances.shape[0] > 0]]
