@@ -9,7 +9,8 @@ ids are per-point arrays too). Rows:
 * ``points usdc``: ``UsdGeom.Points``, saved every 10 frames (the default, bounded memory);
 * ``instancer usdc``: the same particles as a ``PointInstancer``;
 * ``points usdc, in-memory``: saved once at the end (shows what periodic saves bound);
-* ``points usda``: text, small sizes only.
+* ``points usda``: text, small sizes only;
+* ``points usdc x300 frames`` (10^5): three times the frames, to show the peak does not grow.
 
 Baseline (same run): writing the same per-frame arrays raw with ``ndarray.tofile`` — the
 I/O floor of the machine. "MB/s" is file size / export time.
@@ -124,6 +125,16 @@ def bench_usd_export(b: Bench) -> None:
                       rss_before_mib=round(r["rss_before_mib"], 1),
                       file_mb=round(r["bytes"] / 1e6, 2),
                       mb_per_s=round(r["bytes"] / 1e6 / r["seconds"], 1))
+        # bounded memory: 3x the frames, same peak with periodic saves (10^5 particles)
+        n, long_frames = (200, 9) if b.smoke else (10**5, 300)
+        raw = _child(n, long_frames, "raw", tmp)
+        r = _child(n, long_frames, "points", tmp)
+        b.add(f"points usdc x{long_frames} frames", n=n, timing=Timing(r["seconds"], 0.0, 1),
+              work=long_frames, unit="frames/s", baseline="raw tofile",
+              baseline_timing=Timing(raw["seconds"], 0.0, 1), device="cpu",
+              peak_rss_mib=round(r["peak_rss_mib"], 1),
+              rss_before_mib=round(r["rss_before_mib"], 1),
+              file_mb=round(r["bytes"] / 1e6, 2), mb_per_s=round(r["bytes"] / 1e6 / r["seconds"], 1))
 
 
 if __name__ == "__main__":
