@@ -8,11 +8,14 @@ a fixed list of launches with no host sync: a frame is one CUDA graph.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import warp as wp
 
 from sim.core import _kernels as CK
 from sim.core.solver import Integrator, Solver, SolverParticles, _carry, register_solver
+from sim.core.state import State
 
 from . import _kernels as K
 from .springs import Springs, find_springs
@@ -51,16 +54,27 @@ class SolverSprings(_SpringSolverBase):
     Args:
         model: The model.
         integrator: ``semi_implicit_euler`` (fused) or another core integrator name.
+        auto_substeps: Split every step into the fewest equal fused steps below
+            ``safety * Springs.stable_dt`` (host arithmetic, decided once per dt: still one
+            CUDA graph per frame), so a scene is stable without tuning ``[sim].substeps``.
+        safety: Fraction of the explicit bound used by ``auto_substeps``.
     """
 
     def __init__(self, model, *, integrator: Integrator | str = Integrator.SEMI_IMPLICIT_EULER,
-                 **_ignored) -> None:
+                 auto_substeps: bool = False, safety: float = 0.9, **_ignored) -> None:
         super().__init__(model)
         self.integrator = Integrator.parse(integrator)
         self._fallback = None
         if self.integrator != Integrator.SEMI_IMPLICIT_EULER:
             self._fallback = SolverParticles(model, integrator=self.integrator)
             self._fallback.guard = self.guard
+        bound = self.springs.stable_dt(model) if self.springs.spring_count else None
+        self.max_dt = safety * bound if (auto_substeps and bound) else None
+        self._scratch = None
+
+    def inner_steps(self, dt: float) -> int:
+        """Fused steps one ``step(dt)`` takes (> 1 only with ``auto_substeps``)."""
+        return 1 if self.max_dt is None else max(1, math.ceil(dt / self.max_dt))
 
     def step(self, state_in, state_out, dt: float, *, substep: int = 0) -> None:
         if self._fallback is not None:
@@ -70,6 +84,37 @@ class SolverSprings(_SpringSolverBase):
         if m.particle_count == 0:
             wp.copy(state_out.time, state_in.time)
             return
+        n = self.inner_steps(dt)
+        if n == 1:
+            self._step(state_in, state_out, dt, substep)
+        else:
+            a = self._scratch_state(state_in)
+            src = state_in
+            for k in range(n):
+                dst = state_out if (n - 1 - k) % 2 == 0 else a
+                self._step(src, dst, dt / n, substep)
+                src = dst
+        state_out.forces_valid = False
+        _carry(state_in, state_out)
+
+    def _scratch_state(self, like):
+        if self._scratch is None:
+            s = State()
+            d = self.model.device
+            n = self.model.particle_count
+            s.particle_x = wp.zeros(n, dtype=wp.vec3, device=d)
+            s.particle_v = wp.zeros(n, dtype=wp.vec3, device=d)
+            s.particle_f = wp.zeros(n, dtype=wp.vec3, device=d)
+            s.time = wp.zeros(1, dtype=wp.float64, device=d)
+            self._scratch = s
+        s = self._scratch
+        s.particle_alive, s.particle_age, s.particle_color = (
+            like.particle_alive, like.particle_age, like.particle_color)
+        s.extra = like.extra
+        return s
+
+    def _step(self, state_in, state_out, dt: float, substep: int) -> None:
+        m = self.model
         has_other = self._eval_others(state_in)
         wp.launch(
             K.step_semi_implicit, dim=m.particle_count,
@@ -80,8 +125,6 @@ class SolverSprings(_SpringSolverBase):
             outputs=[state_out.particle_x, state_out.particle_v, state_out.time],
             device=m.device,
         )
-        state_out.forces_valid = False
-        _carry(state_in, state_out)
 
 
 class SolverImplicitSprings(_SpringSolverBase):

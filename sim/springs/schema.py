@@ -1,0 +1,301 @@
+"""Scene sections of the spring-mass domain: [[cloth]], [[rope]], [[lattice]],
+[[spring_mesh]], [waves] and [spring_solver].
+
+Pick the solver in [sim]: ``solver = "springs"`` (semi-implicit Euler, fused; needs
+substeps below the explicit bound, or ``[spring_solver] auto_substeps = true``) or
+``solver = "springs_implicit"`` (Baraff-Witkin implicit Euler, stable at large steps).
+"""
+
+from __future__ import annotations
+
+import re
+from typing import Annotated, Literal
+
+import numpy as np
+from pydantic import Field, field_validator
+
+from ..schema import BuildContext, BuildError, Section, register_section
+from .builders import (
+    LinearMotion,
+    Oscillation,
+    add_cloth_grid,
+    add_kinematic_driver,
+    add_mesh_springs,
+    add_rope,
+    add_soft_lattice,
+)
+from .waves import add_wave_surface
+
+Vec3 = tuple[float, float, float]
+Color = Annotated[tuple[float, float, float], Field(description="linear RGB in [0, 1]")]
+_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+
+
+class MotionSection(Section):
+    """Animation of a body's pinned (kinematic) particles: offset(t) added to their rest
+    positions."""
+
+    type: Literal["oscillate", "linear"] = "oscillate"
+    amplitude: Vec3 = Field((0.0, 0.0, 0.0), description="oscillation amplitude [m]")
+    frequency: float = Field(0.5, ge=0, description="oscillation frequency [Hz]")
+    phase: float = Field(0.0, description="oscillation phase [degrees]")
+    velocity: Vec3 = Field((0.0, 0.0, 0.0), description="linear motion velocity [m/s]")
+
+    def to_motion(self):
+        if self.type == "linear":
+            return LinearMotion(self.velocity)
+        return Oscillation(self.amplitude, self.frequency, float(np.deg2rad(self.phase)))
+
+
+class _Body(Section):
+    name: str = "body"
+    mass: float = Field(1.0, gt=0, description="total mass [kg] (pinned particles get none)")
+    stiffness: float = Field(1.0e3, ge=0, description="spring stiffness k [N/m]")
+    damping: float = Field(0.5, ge=0, description="dashpot c [N s/m] on relative velocity")
+    radius: float = Field(0.01, gt=0, description="particle radius for colliders [m]")
+    color: Color = (0.8, 0.8, 0.8)
+    velocity: Vec3 = Field((0.0, 0.0, 0.0), description="initial velocity [m/s]")
+    material: str | None = None
+    motion: MotionSection | None = Field(None, description="animate the pinned particles")
+
+    @field_validator("name")
+    @classmethod
+    def _ascii(cls, v: str) -> str:
+        if not _NAME.match(v):
+            raise ValueError("must be an ASCII identifier (letters, digits, _)")
+        return v
+
+
+class ClothSection(_Body):
+    """A rectangular cloth grid with structural, shear and bend springs."""
+
+    name: str = "cloth"
+    corner: Vec3 = Field((-0.5, 1.0, -0.5), description="corner of the rectangle [m]")
+    edge_u: Vec3 = Field((1.0, 0.0, 0.0), description="first edge vector [m]")
+    edge_v: Vec3 = Field((0.0, 0.0, 1.0), description="second edge vector [m]")
+    resolution: tuple[int, int] = Field((16, 16), description="particles along edge_u, edge_v")
+    mass: float = Field(0.5, gt=0, description="total mass [kg]")
+    shear_stiffness: float | None = Field(None, ge=0, description="diagonals (default: stiffness)")
+    bend_stiffness: float = Field(50.0, ge=0, description="skip-one springs [N/m]")
+    pinned: list[tuple[int, int]] = Field(default_factory=list,
+                                          description="(iu, iv) grid points to pin")
+    pin_edge: Literal["u_min", "u_max", "v_min", "v_max"] | None = None
+    color: Color = (0.8, 0.3, 0.3)
+
+    @field_validator("resolution")
+    @classmethod
+    def _res(cls, v):
+        if min(v) < 2 or v[0] * v[1] > 50_000_000:
+            raise ValueError("each side needs >= 2 particles")
+        return v
+
+
+class RopeSection(_Body):
+    """A rope or chain from start to end."""
+
+    name: str = "rope"
+    start: Vec3 = (0.0, 2.0, 0.0)
+    end: Vec3 = (1.0, 2.0, 0.0)
+    segments: int = Field(20, ge=1, le=10_000_000)
+    bend_stiffness: float = Field(0.0, ge=0, description="skip-one springs [N/m]")
+    pin: list[int] = Field(default_factory=lambda: [0],
+                           description="particle indices to pin (0 = start, -1 = end)")
+    radius: float = Field(0.02, gt=0)
+    line_color: Color = (0.9, 0.85, 0.7)
+    color: Color = (0.8, 0.7, 0.5)
+
+
+class LatticeSection(_Body):
+    """A soft 3-D block (jelly) with edge and diagonal springs."""
+
+    name: str = "jelly"
+    lower: Vec3 = (-0.25, 0.5, -0.25)
+    size: Vec3 = (0.5, 0.5, 0.5)
+    resolution: tuple[int, int, int] = (5, 5, 5)
+    diagonal_stiffness: float | None = Field(None, ge=0, description="default: stiffness")
+    pinned: list[int] = Field(default_factory=list, description="lattice particle indices")
+    color: Color = (0.3, 0.8, 0.4)
+
+    @field_validator("resolution")
+    @classmethod
+    def _res(cls, v):
+        if min(v) < 2:
+            raise ValueError("each axis needs >= 2 particles")
+        return v
+
+
+class SpringMeshSection(_Body):
+    """Springs along the edges of a triangle mesh given inline (files are read by frontends
+    and handed over as arrays: ``sim.add_mesh_springs``)."""
+
+    name: str = "mesh"
+    points: list[Vec3]
+    triangles: list[tuple[int, int, int]]
+    bend_stiffness: float = Field(0.0, ge=0)
+    pinned: list[int] = Field(default_factory=list)
+    translate: Vec3 = (0.0, 0.0, 0.0)
+
+
+class WavesSection(Section):
+    """A height-field water surface (damped wave equation) with drops and a moving source."""
+
+    name: str = "waves"
+    center: Vec3 = Field((0.0, 0.0, 0.0), description="centre of the still surface [m]")
+    size: tuple[float, float] = Field((2.0, 2.0), description="extent in x and z [m]")
+    resolution: int = Field(64, ge=3, le=8192, description="vertices along the longer side")
+    speed: float = Field(1.0, gt=0, description="wave speed c [m/s]")
+    damping: float = Field(0.2, ge=0, description="gamma [1/s]")
+    drop_rate: float = Field(1.0, ge=0, description="mean drops per second")
+    drop_strength: float = Field(0.5, ge=0, description="downward kick of a drop [m/s]")
+    drop_radius: float = Field(0.05, gt=0, description="drop radius [m]")
+    source_amplitude: float = Field(0.0, description="moving source forcing [m/s^2] (0: off)")
+    source_frequency: float = Field(1.0, ge=0, description="[Hz]")
+    source_radius: float = Field(0.05, gt=0, description="[m]")
+    source_path_radius: float = Field(0.3, ge=0, description="circle the source moves on [m]")
+    source_path_speed: float = Field(1.0, description="angular speed on that circle [rad/s]")
+    color: Color = (0.2, 0.4, 0.8)
+    material: str | None = None
+
+
+class SpringSolverSection(Section):
+    """Options of the spring solvers."""
+
+    cg_iterations: int = Field(40, ge=1, le=1000,
+                               description="springs_implicit: CG iterations per step")
+    auto_substeps: bool = Field(
+        False, description="springs: split each step below 0.9x the explicit bound")
+
+
+def _unique_name(names, i, name):
+    return name if names.count(name) == 1 else f"{name}_{i}"
+
+
+def _animate(body, section, key: str, ctx: BuildContext) -> None:
+    if section.motion is None:
+        return
+    if body.pinned.size == 0:
+        raise BuildError(f"{key}.motion", "motion needs pinned particles to animate",
+                         section.motion.model_dump())
+    add_kinematic_driver(ctx.builder, body.pinned, section.motion.to_motion())
+
+
+def _build_cloth(items: list[ClothSection], ctx: BuildContext) -> None:
+    names = [c.name for c in items]
+    for i, c in enumerate(items):
+        key = f"cloth[{i}]"
+        ctx.check_material(f"{key}.material", c.material)
+        if np.linalg.norm(np.cross(c.edge_u, c.edge_v)) == 0:
+            raise BuildError(f"{key}.edge_v", "edge_u and edge_v must not be parallel", c.edge_v)
+        try:
+            body = add_cloth_grid(
+                ctx.builder, corner=c.corner, edge_u=c.edge_u, edge_v=c.edge_v,
+                resolution=c.resolution, mass=c.mass, stiffness=c.stiffness,
+                shear_stiffness=c.shear_stiffness, bend_stiffness=c.bend_stiffness,
+                damping=c.damping, pinned=c.pinned, pin_edge=c.pin_edge, radius=c.radius,
+                color=c.color, velocity=c.velocity, name=_unique_name(names, i, c.name),
+                material=c.material)
+        except ValueError as exc:
+            raise BuildError(key, str(exc)) from None
+        _animate(body, c, key, ctx)
+        ctx.visuals.append(body.visual)
+
+
+def _build_rope(items: list[RopeSection], ctx: BuildContext) -> None:
+    names = [r.name for r in items]
+    for i, r in enumerate(items):
+        key = f"rope[{i}]"
+        ctx.check_material(f"{key}.material", r.material)
+        n = r.segments + 1
+        bad = [p for p in r.pin if not -n <= p < n]
+        if bad:
+            raise BuildError(f"{key}.pin", f"pin indices must lie in [-{n}, {n})", bad)
+        body = add_rope(ctx.builder, r.start, r.end, r.segments, mass=r.mass,
+                        stiffness=r.stiffness, damping=r.damping,
+                        bend_stiffness=r.bend_stiffness, pin=r.pin, radius=r.radius,
+                        color=r.color, velocity=r.velocity,
+                        name=_unique_name(names, i, r.name), material=r.material)
+        body.visual.color = r.line_color
+        _animate(body, r, key, ctx)
+        ctx.visuals.append(body.visual)
+
+
+def _build_lattice(items: list[LatticeSection], ctx: BuildContext) -> None:
+    names = [x.name for x in items]
+    for i, s in enumerate(items):
+        key = f"lattice[{i}]"
+        ctx.check_material(f"{key}.material", s.material)
+        if min(s.size) <= 0:
+            raise BuildError(f"{key}.size", "lattice size must be > 0 on every axis", s.size)
+        try:
+            body = add_soft_lattice(
+                ctx.builder, lower=s.lower, size=s.size, resolution=s.resolution, mass=s.mass,
+                stiffness=s.stiffness, diagonal_stiffness=s.diagonal_stiffness,
+                damping=s.damping, radius=s.radius, color=s.color, velocity=s.velocity,
+                pinned=s.pinned, name=_unique_name(names, i, s.name), material=s.material)
+        except ValueError as exc:
+            raise BuildError(f"{key}.pinned", str(exc), s.pinned) from None
+        _animate(body, s, key, ctx)
+        ctx.visuals.append(body.visual)
+
+
+def _build_spring_mesh(items: list[SpringMeshSection], ctx: BuildContext) -> None:
+    names = [x.name for x in items]
+    for i, s in enumerate(items):
+        key = f"spring_mesh[{i}]"
+        ctx.check_material(f"{key}.material", s.material)
+        pts = np.asarray(s.points, np.float64) + np.asarray(s.translate)
+        tri = np.asarray(s.triangles, np.int64)
+        if tri.size == 0 or tri.min() < 0 or tri.max() >= len(pts):
+            raise BuildError(f"{key}.triangles",
+                             f"triangle indices must lie in [0, {len(pts)})", None)
+        try:
+            body = add_mesh_springs(
+                ctx.builder, pts, tri, mass=s.mass, stiffness=s.stiffness, damping=s.damping,
+                bend_stiffness=s.bend_stiffness, pinned=s.pinned, radius=s.radius,
+                color=s.color, velocity=s.velocity, name=_unique_name(names, i, s.name),
+                material=s.material)
+        except ValueError as exc:
+            raise BuildError(key, str(exc)) from None
+        _animate(body, s, key, ctx)
+        ctx.visuals.append(body.visual)
+
+
+def _build_waves(w: WavesSection | None, ctx: BuildContext) -> None:
+    if w is None:
+        return
+    ctx.check_material("waves.material", w.material)
+    if min(w.size) <= 0:
+        raise BuildError("waves.size", "wave surface size must be > 0", w.size)
+    body = add_wave_surface(
+        ctx.builder, center=w.center, size=w.size, resolution=w.resolution, speed=w.speed,
+        damping=w.damping, drop_rate=w.drop_rate, drop_strength=w.drop_strength,
+        drop_radius=w.drop_radius, source_amplitude=w.source_amplitude,
+        source_frequency=w.source_frequency, source_radius=w.source_radius,
+        source_path_radius=w.source_path_radius, source_path_speed=w.source_path_speed,
+        seed=ctx.seed, color=w.color, name=w.name, material=w.material)
+    ctx.visuals.append(body.visual)
+
+
+def _build_solver(s: SpringSolverSection | None, ctx: BuildContext) -> None:
+    if s is None:
+        return
+    solver = ctx.scene.sim.solver if getattr(ctx.scene, "sim", None) is not None else ""
+    if not solver.startswith("springs"):
+        raise BuildError("spring_solver", "[spring_solver] needs [sim] solver = \"springs\" or "
+                         "\"springs_implicit\"", solver)
+    ctx.solver_options["cg_iterations"] = s.cg_iterations
+    ctx.solver_options["auto_substeps"] = s.auto_substeps
+
+
+register_section("cloth", ClothSection, many=True, build=_build_cloth, order=50,
+                 doc="cloth grids: structural / shear / bend springs, pins, animated rail")
+register_section("rope", RopeSection, many=True, build=_build_rope, order=50,
+                 doc="ropes and chains of particles")
+register_section("lattice", LatticeSection, many=True, build=_build_lattice, order=50,
+                 doc="soft 3-D lattices (jelly) with diagonal springs")
+register_section("spring_mesh", SpringMeshSection, many=True, build=_build_spring_mesh,
+                 order=50, doc="springs along the edges of an inline triangle mesh")
+register_section("waves", WavesSection, build=_build_waves, order=50,
+                 doc="height-field water surface with drops and a moving source")
+register_section("spring_solver", SpringSolverSection, build=_build_solver, order=55,
+                 doc="spring solver options: cg_iterations, auto_substeps")
