@@ -81,7 +81,7 @@ def cohen_sutherland(a: wp.vec2, b: wp.vec2, r: wp.vec4):
     """Clip segment ab to rectangle r. Returns (visible, a', b')."""
     ca = region_code(a[0], a[1], r)
     cb = region_code(b[0], b[1], r)
-    visible = False
+    visible = bool(False)
     for _it in range(8):  # at most 4 clips per endpoint
         if (ca | cb) == 0:
             visible = True
@@ -113,20 +113,20 @@ def cohen_sutherland(a: wp.vec2, b: wp.vec2, r: wp.vec4):
 @wp.func
 def clip_param(p: float, q: float, t0: float, t1: float):
     """One Liang-Barsky boundary p t <= q: (still visible, t0, t1)."""
-    ok = True
+    ok = bool(True)
     if p == 0.0:
         if q < 0.0:
-            ok = False
+            ok = bool(False)
     else:
         t = q / p
         if p < 0.0:
             if t > t1:
-                ok = False
+                ok = bool(False)
             elif t > t0:
                 t0 = t
         else:
             if t < t0:
-                ok = False
+                ok = bool(False)
             elif t < t1:
                 t1 = t
     return ok, t0, t1
@@ -179,7 +179,7 @@ def clip_segments(
     i = wp.tid()
     s = segments[i]
     a, b = wp.vec2(s[0], s[1]), wp.vec2(s[2], s[3])
-    ok = False
+    ok = bool(False)
     if method == CLIP_COHEN_SUTHERLAND:
         ok, a, b = cohen_sutherland(a, b, rect)
     else:
@@ -228,7 +228,7 @@ def clip_lines(
     b = wp.vec2((c1[0] * w1 * 0.5 + 0.5) * float(width), (0.5 - c1[1] * w1 * 0.5) * float(height))
     za, zb = c0[2] * w0 * 0.5 + 0.5, c1[2] * w1 * 0.5 + 0.5
     rect = wp.vec4(0.0, 0.0, float(width) - 1.0e-3, float(height) - 1.0e-3)
-    vis = False
+    vis = bool(False)
     if method == CLIP_COHEN_SUTHERLAND:
         vis, a2, b2 = cohen_sutherland(a, b, rect)
     else:
@@ -267,13 +267,13 @@ def rasterize_lines(
         dz = (b[2] - a[2]) / float(n)
     if method == RASTER_DDA:
         # digital differential analyzer: one unit step on the major axis per pixel
-        x, y = float(x0) + 0.5, float(y0) + 0.5
+        fx, fy = float(x0) + 0.5, float(y0) + 0.5
         sx, sy = float(0.0), float(0.0)
         if n > 0:
             sx = float(x1 - x0) / float(n)
             sy = float(y1 - y0) / float(n)
         for k in range(n + 1):
-            plot(int(wp.floor(x + float(k) * sx)), int(wp.floor(y + float(k) * sy)),
+            plot(int(wp.floor(fx + float(k) * sx)), int(wp.floor(fy + float(k) * sy)),
                  a[2] + dz * float(k), i, depth, key)
     else:
         # Bresenham: integer error term, all octants
@@ -282,16 +282,16 @@ def rasterize_lines(
         stx = 1 if x0 < x1 else -1
         sty = 1 if y0 < y1 else -1
         err = dx + dy
-        x, y = x0, y0
+        bx, by = x0, y0
         for k in range(n + 1):
-            plot(x, y, a[2] + dz * float(k), i, depth, key)
+            plot(bx, by, a[2] + dz * float(k), i, depth, key)
             e2 = 2 * err
             if e2 >= dy:
                 err += dy
-                x += stx
+                bx += stx
             if e2 <= dx:
                 err += dx
-                y += sty
+                by += sty
 
 
 @wp.kernel

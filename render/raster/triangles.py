@@ -262,3 +262,30 @@ class TrianglePipeline:
                           self.width, self.height, self.sz, self._surface, self.materials,
                           lights, eye, ortho, view_dir, func],
                   outputs=[fb.depth, fb.color], device=self.device)
+
+
+def clip_triangles_homogeneous(clip: np.ndarray, *, device="cpu"):
+    """Run the clip stage alone on (T, 3, 4) clip-space triangles (tests, tools).
+
+    Returns (positions (N, 3, 4), barycentrics (N, 3, 3) in the source triangle, source
+    index (N,)) of the fan triangles, in primitive order."""
+    c = np.ascontiguousarray(np.asarray(clip, np.float32).reshape(-1, 4))
+    nt = c.shape[0] // 3
+    if nt == 0:
+        return np.zeros((0, 3, 4), np.float32), np.zeros((0, 3, 3), np.float32), \
+            np.zeros(0, np.int32)
+    verts = wp.array(c, dtype=wp.vec4, device=device)
+    tris = wp.array(np.arange(3 * nt, dtype=np.int32).reshape(-1, 3), dtype=wp.vec3i,
+                    device=device)
+    counts = wp.zeros(nt, dtype=wp.int32, device=device)
+    offs = wp.zeros(nt, dtype=wp.int32, device=device)
+    wp.launch(K.count_clipped, dim=nt, inputs=[tris, verts], outputs=[counts], device=device)
+    wp.utils.array_scan(counts, offs, inclusive=True)
+    nc = int(offs.numpy()[-1])
+    pos = wp.zeros(max(3 * nc, 1), dtype=wp.vec4, device=device)
+    bary = wp.zeros(max(3 * nc, 1), dtype=wp.vec3, device=device)
+    src = wp.zeros(max(nc, 1), dtype=wp.int32, device=device)
+    wp.launch(K.clip_triangles, dim=nt, inputs=[tris, verts, counts, offs],
+              outputs=[pos, bary, src], device=device)
+    return (pos.numpy()[:3 * nc].reshape(-1, 3, 4), bary.numpy()[:3 * nc].reshape(-1, 3, 3),
+            src.numpy()[:nc])
