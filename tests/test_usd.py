@@ -425,7 +425,7 @@ def test_matrix_quaternion_helpers_round_trip():
 def test_periodic_saves_leave_a_readable_file_and_resume_appends(tmp_path):
     path = tmp_path / "long.usdc"
     n = 50
-    w = UsdWriter(path, fps=24, save_every=2)
+    w = UsdWriter(path, fps=24, save_every=2, instancer=False)
     frames = []
     for i in range(4):
         ps = particle_set(n, np.ones(n, bool), i, name="p")
@@ -436,7 +436,7 @@ def test_periodic_saves_leave_a_readable_file_and_resume_appends(tmp_path):
     layer = Sdf.Layer.OpenAsAnonymous(str(path))
     assert layer.ListTimeSamplesForPath("/World/p.points") == [0, 1, 2, 3]
     w.close()
-    w = UsdWriter(path, fps=24, resume=True)
+    w = UsdWriter(path, fps=24, resume=True, instancer=False)
     ps = particle_set(n, np.ones(n, bool), 4, name="p")
     frames.append(ps.positions.numpy().copy())
     w.write(make_frame(4, points=[ps]))
@@ -529,3 +529,22 @@ def test_resume_with_graph_instancer_and_looks(tmp_path):
                                   np.flatnonzero(np.arange(n) % 3 == 0))
     cloth = UsdGeom.Mesh(stage.GetPrimAtPath("/World/cloth"))
     assert np.array(cloth.GetPointsAttr().Get(3)).min() == 3.0
+
+
+def test_frames_are_copied_before_the_simulation_moves_on(tmp_path):
+    """CPU wp arrays' numpy() are views of the state: the writer must copy at write()."""
+    n = 10
+    ps = particle_set(n, np.ones(n, bool), 0)
+    mesh = box_mesh("cloth", deforming=True)
+    want_p, want_m = ps.positions.numpy().copy(), mesh.points.numpy().copy()
+    w = UsdWriter(tmp_path / "race.usdc", fps=24, instancer=True)
+    with w._lock:  # the worker cannot author until we release it
+        w.write(make_frame(0, points=[ps], meshes=[mesh]))
+        ps.positions.numpy()[:] = -7.0  # the "next step" overwrites the state in place
+        mesh.points.numpy()[:] = -7.0
+    w.close()
+    stage = Usd.Stage.Open(str(tmp_path / "race.usdc"))
+    inst = UsdGeom.PointInstancer(stage.GetPrimAtPath("/World/sparks"))
+    np.testing.assert_array_equal(np.array(inst.GetPositionsAttr().Get(0)), want_p)
+    cloth = UsdGeom.Mesh(stage.GetPrimAtPath("/World/cloth"))
+    np.testing.assert_array_equal(np.array(cloth.GetPointsAttr().Get(0)), want_m)

@@ -40,7 +40,8 @@ def test_shipped_scene_exports_valid_usd(scene, tmp_path):
             shot.simulator.step_frame()
         f = shot.frame()
         for ps in f.points:
-            expected[(ps.name, i)] = point_set_arrays(ps)["points"]
+            expected[(ps.name, i)] = (point_set_arrays(ps), point_set_arrays(ps, compact=False),
+                                      "lifetime" in ps.attributes)
         if f.graph is not None:
             graphs[i] = (list(f.graph.names), C.graph_world(f.graph).copy())
         w.write(f)
@@ -52,12 +53,27 @@ def test_shipped_scene_exports_valid_usd(scene, tmp_path):
     assert stage.GetTimeCodesPerSecond() == shot.fps == stage.GetFramesPerSecond()
     assert (stage.GetStartTimeCode(), stage.GetEndTimeCode()) == (0, FRAMES)
     assert stage.GetDefaultPrim().GetPath().pathString == "/World"
-    for (name, i), want in expected.items():
+    for (name, i), (live, pool, emitted) in expected.items():
         prim = stage.GetPrimAtPath(f"/World/{C.prim_name(name)}")
-        if prim.IsA(UsdGeom.Points):
-            got = np.array(UsdGeom.Points(prim).GetPointsAttr().Get(i)).reshape(-1, 3)
-            np.testing.assert_array_equal(got, want, err_msg=f"{name} frame {i}")
-            assert UsdGeom.Points(prim).GetPointsAttr().GetNumTimeSamples() == FRAMES + 1
+        if emitted:  # born-and-dying particles: a PointInstancer, dead slots invisible
+            inst = UsdGeom.PointInstancer(prim)
+            assert inst, f"{name} should be a PointInstancer"
+            np.testing.assert_array_equal(np.array(inst.GetPositionsAttr().Get(i)).reshape(-1, 3),
+                                          pool["points"], err_msg=f"{name} frame {i}")
+            np.testing.assert_array_equal(np.array(inst.GetIdsAttr().Get(i)), pool["ids"])
+            np.testing.assert_array_equal(np.array(inst.GetInvisibleIdsAttr().Get(i)),
+                                          pool["invisible"])
+            assert len(pool["invisible"]) + len(live["ids"]) == len(pool["ids"])
+            q = np.array([[*o.GetImaginary(), o.GetReal()]
+                          for o in inst.GetOrientationsAttr().Get(i)]).reshape(-1, 4)
+            np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=2e-3)
+        else:
+            pts = UsdGeom.Points(prim)
+            assert pts, f"{name} should be Points"
+            got = np.array(pts.GetPointsAttr().Get(i)).reshape(-1, 3)
+            np.testing.assert_array_equal(got, live["points"], err_msg=f"{name} frame {i}")
+            np.testing.assert_array_equal(np.array(pts.GetIdsAttr().Get(i)), live["ids"])
+            assert pts.GetPointsAttr().GetNumTimeSamples() == FRAMES + 1
     # scene graphs: USD's world transforms of the Xform nodes equal the engine's matrices
     for i, (names, world) in graphs.items():
         checked = 0

@@ -148,6 +148,12 @@ def _np(a):
     return None if a is None else (a.numpy() if hasattr(a, "numpy") else np.asarray(a))
 
 
+def _copy(a, dtype) -> np.ndarray:
+    """A contiguous host copy. ``wp.array.numpy()`` of a CPU array is a view of the live
+    state: the writer thread must never see the simulation's next step through it."""
+    return np.array(a, dtype=dtype, order="C", copy=True)
+
+
 def point_set_arrays(ps: PointSetDrawable, *, compact: bool = True) -> dict[str, np.ndarray]:
     """Host arrays of a point set.
 
@@ -164,24 +170,24 @@ def point_set_arrays(ps: PointSetDrawable, *, compact: bool = True) -> dict[str,
     radii = _np(ps.radii)
     radii = np.broadcast_to(radii, (ps.start + n,))[s] if radii.ndim == 0 else radii[s]
     out = {
-        "points": np.ascontiguousarray(pos[keep], np.float32),
-        "ids": np.ascontiguousarray(ids[keep], np.int64),
-        "widths": np.ascontiguousarray(2.0 * radii[keep], np.float32),
-        "colors": np.ascontiguousarray(_np(ps.colors)[s][keep], np.float32),
+        "points": _copy(pos[keep], np.float32),
+        "ids": _copy(ids[keep], np.int64),
+        "widths": _copy(2.0 * radii[keep], np.float32),
+        "colors": _copy(_np(ps.colors)[s][keep], np.float32),
     }
     if not compact:
-        out["invisible"] = np.ascontiguousarray(ids[~alive], np.int64)
+        out["invisible"] = _copy(ids[~alive], np.int64)
     if ps.velocities is not None:
-        out["velocities"] = np.ascontiguousarray(_np(ps.velocities)[s][keep], np.float32)
+        out["velocities"] = _copy(_np(ps.velocities)[s][keep], np.float32)
     if ps.opacity is not None:
-        out["opacity"] = np.ascontiguousarray(_np(ps.opacity)[s][keep], np.float32)
+        out["opacity"] = _copy(_np(ps.opacity)[s][keep], np.float32)
     attrs = {}
     for name, arr in ps.attributes.items():
         a = _np(arr)
         if a is None or a.ndim == 0 or a.shape[0] < ps.start + n:
             continue  # per-group constants or foreign sizes are not per-point data
         a = a[s][keep]
-        attrs[name] = np.ascontiguousarray(a, np.int32 if a.dtype.kind in "iub" else np.float32)
+        attrs[name] = _copy(a, np.int32 if a.dtype.kind in "iub" else np.float32)
     if "age" in attrs and "lifetime" in attrs:
         life = attrs["lifetime"].astype(np.float32)
         attrs["normalizedAge"] = np.clip(attrs["age"] / np.maximum(life, 1e-12), 0, 1).astype(
@@ -199,20 +205,19 @@ def points_extent(points: np.ndarray, pad: float | np.ndarray = 0.0) -> np.ndarr
 
 def mesh_arrays(m: MeshDrawable, *, geometry: bool = True) -> dict[str, np.ndarray]:
     """Host arrays of a mesh: topology, points, normals, uvs, colors, world, instances."""
-    out: dict[str, np.ndarray] = {"world": np.asarray(m.world, np.float64)}
+    out: dict[str, np.ndarray] = {"world": _copy(m.world, np.float64)}
     if geometry:
-        out["points"] = np.ascontiguousarray(_np(m.points), np.float32).reshape(-1, 3)
-        idx = np.ascontiguousarray(_np(m.indices), np.int32).reshape(-1)
+        out["points"] = _copy(_np(m.points), np.float32).reshape(-1, 3)
+        idx = _copy(_np(m.indices), np.int32).reshape(-1)
         if idx.size % 3:
             raise ValueError(f"mesh '{m.name}': indices length {idx.size} is not a multiple of 3")
         out["indices"] = idx
         for key in ("normals", "uvs", "colors"):
             a = _np(getattr(m, key))
             if a is not None:
-                out[key] = np.ascontiguousarray(a, np.float32).reshape(
-                    -1, 2 if key == "uvs" else 3)
+                out[key] = _copy(a, np.float32).reshape(-1, 2 if key == "uvs" else 3)
     if m.instances is not None:
-        out["instances"] = np.asarray(_np(m.instances), np.float64).reshape(-1, 4, 4)
+        out["instances"] = _copy(_np(m.instances), np.float64).reshape(-1, 4, 4)
     return out
 
 
@@ -230,7 +235,7 @@ def line_arrays(ls, width_scale: float = 0.01) -> dict[str, np.ndarray]:
     cols = (np.broadcast_to(np.asarray(ls.color, np.float32), pts.shape) if cols is None
             else np.asarray(cols, np.float32).reshape(-1, 3))
     return {"points": np.ascontiguousarray(pts[idx]), "colors": np.ascontiguousarray(cols[idx]),
-            "width": float(ls.width) * width_scale, "world": np.asarray(ls.world, np.float64)}
+            "width": float(ls.width) * width_scale, "world": _copy(ls.world, np.float64)}
 
 
 # -- look ---------------------------------------------------------------------------------

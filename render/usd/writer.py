@@ -48,9 +48,11 @@ class UsdWriter:
         resume: Open the existing file at ``path`` and keep adding samples.
         instancer: Which point sets become ``UsdGeom.PointInstancer`` (spheres that keep
             every slot and hide dead ones through ``invisibleIds``) instead of
-            ``UsdGeom.Points`` (live particles only): ``True`` for all, or an iterable
-            of point-set names. A point set whose material has
-            ``params["usd_instancer"] = True`` is an instancer too.
+            ``UsdGeom.Points`` (live particles only): ``"auto"`` (default: point sets
+            with a ``lifetime`` attribute, i.e. emitted particles that are born and die,
+            such as fireworks), ``True`` for all, ``False`` for none, or an iterable of
+            point-set names. A point set whose material has
+            ``params["usd_instancer"] = True`` is an instancer in every mode but False.
         save_every: Save the file every this many frames (bounds memory for ``.usdc``;
             0 = only on :meth:`save` / :meth:`close`). Default 10 for ``.usdc``, 0 for
             ``.usda``.
@@ -65,7 +67,7 @@ class UsdWriter:
     """
 
     def __init__(self, path: str | os.PathLike, fps: float, *, resume: bool = False,
-                 instancer: bool | Iterable[str] = (), save_every: int | None = None,
+                 instancer: bool | str | Iterable[str] = "auto", save_every: int | None = None,
                  aspect: float = 16 / 9, instancer_threshold: int = 512,
                  queue_frames: int = 4):
         author = _pxr()
@@ -76,7 +78,10 @@ class UsdWriter:
             raise ValueError(f"{self.path}: USD output must end in .usdc, .usda or .usd")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.fps = float(fps)
-        self.instancer = instancer if isinstance(instancer, bool) else set(instancer)
+        if isinstance(instancer, str) and instancer != "auto":
+            raise ValueError(f"instancer must be 'auto', a bool or point-set names, "
+                             f"got {instancer!r}")
+        self.instancer = instancer if isinstance(instancer, (bool, str)) else set(instancer)
         self.save_every = (0 if self.path.suffix == ".usda" else 10) if save_every is None \
             else int(save_every)
         ident = str(self.path.resolve())
@@ -109,7 +114,11 @@ class UsdWriter:
 
     # -- host side ---------------------------------------------------------------------
     def _is_instanced(self, ps, frame: Frame) -> bool:
-        if self.instancer is True or (self.instancer and ps.name in self.instancer):
+        if self.instancer is True or self.instancer is False:
+            return self.instancer
+        if self.instancer == "auto" and "lifetime" in ps.attributes:
+            return True
+        if isinstance(self.instancer, set) and ps.name in self.instancer:
             return True
         mat = frame.materials.get(ps.material)
         return bool(mat is not None and mat.params.get("usd_instancer"))
