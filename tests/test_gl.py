@@ -213,3 +213,68 @@ def test_runner_makes_gl_renderer():
     r = make_renderer("gl", 32, 24, 2)
     assert isinstance(r, GLRenderer) and (r.width, r.height, r.samples) == (32, 24, 2)
     r.release()
+
+
+@pytest.mark.gpu
+def test_cuda_gl_interop_path(cuda_device):
+    """On the GPU machine: geometry goes through CUDA-GL interop, and the image equals the
+    copy fallback's and agrees with the software rasterizer."""
+    from render.gl import INTEROP
+    from render.gl.selftest import interop_check
+
+    rep = interop_check(cuda_device, n=5000, width=160, height=90)
+    assert rep["geometry_path"] == INTEROP, rep
+    assert rep["identical_to_copy_path"], rep
+    assert rep["psnr_vs_software_db"] >= 35.0 and rep["within_4_of_255"] >= 0.99, rep
+
+
+def test_interop_check_reports_copy_on_cpu():
+    from render.gl.selftest import interop_check
+
+    rep = interop_check("cpu", n=300, width=48, height=32)
+    assert rep["geometry_path"] == COPY and rep["identical_to_copy_path"]
+    assert rep["psnr_vs_software_db"] >= 35.0 and rep["within_4_of_255"] >= 0.99
+    assert rep["fps_copy"] > 0
+
+
+def test_two_renderers_with_own_contexts_interleave():
+    """Each render makes its own context current: two renderers alternate correctly."""
+    fr = point_frame([LIGHTS["point"]])
+    r1, r2 = GLRenderer(W, H), GLRenderer(W // 2, H // 2)
+    a1 = r1.render(fr)
+    a2 = r2.render(fr)
+    assert np.array_equal(r1.render(fr), a1) and np.array_equal(r2.render(fr), a2)
+    assert a2.shape == (H // 2, W // 2, 4)
+    r1.release()
+    r2.release()
+
+
+def test_kinema_run_renderer_gl_matches_software(tmp_path):
+    """`kinema run --renderer gl` writes the same frames as the software renderer."""
+    import imageio.v3 as iio
+
+    from render.cli import main
+
+    common = ["--frames", "1", "--resolution", "64x48", "--no-usd", "--video", "none",
+              "--set", "particles[0].count=300", "--set", "sim.substeps=1", "--device", "cpu",
+              "--quiet"]
+    for kind in ("gl", "software"):
+        assert main(["run", "demo", "--out", str(tmp_path / kind), "--renderer", kind,
+                     *common]) == 0
+    pngs = sorted((tmp_path / "gl" / "frames").glob("*.png"))
+    assert len(pngs) == 2
+    for p in pngs:
+        a = iio.imread(p)
+        b = iio.imread(tmp_path / "software" / "frames" / p.name)
+        psnr, within = agreement(a, b)
+        assert psnr >= 35.0 and within >= 0.99, (p.name, psnr, within)
+        assert (a[..., :3] != a[0, 0, :3]).any(-1).mean() > 0.01
+
+
+def test_stale_drawables_are_released(gl_ctx):
+    r = GLRenderer(W, H, ctx=gl_ctx)
+    fr = point_frame([LIGHTS["point"]])
+    r.render(fr)
+    fr.points[0].name = "renamed"
+    r.render(fr)
+    assert list(r._point_slots) == ["renamed"]

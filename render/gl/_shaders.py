@@ -104,6 +104,8 @@ uniform float radius_scale;  // pixels per metre at unit clip w
 uniform vec2 size;           // sample-resolution width, height
 uniform float max_radius_px;
 uniform int ortho;
+uniform vec3 eye;
+uniform vec3 view_dir;
 flat out vec3 v_center;
 flat out float v_radius;
 flat out vec3 v_color;
@@ -122,11 +124,22 @@ void main() {
     if (x1 < x0 || y1 < y0) { gl_Position = vec4(2.0, 2.0, 2.0, 1.0); return; }
     float x = mix(x0, x1 + 1.0, in_corner.x);
     float y = mix(y0, y1 + 1.0, in_corner.y);
-    gl_Position = vec4(2.0 * x / size.x - 1.0, 1.0 - 2.0 * y / size.y, 0.0, 1.0);
+    // The quad sits at the sphere's nearest depth (its centre moved r toward the viewer),
+    // a lower bound of every hit's depth: with depth_greater below, the depth test can
+    // reject hidden impostor fragments before the ray cast (early z).
+    vec3 toward = ortho != 0 ? -view_dir : normalize(eye - in_center);
+    vec4 cf = vp * vec4(in_center + toward * in_radius, 1.0);
+    float zf = cf.w > 0.0 ? clamp(0.5 * cf.z / cf.w + 0.5, 0.0, 1.0) : 0.0;
+    gl_Position = vec4(2.0 * x / size.x - 1.0, 1.0 - 2.0 * y / size.y, 2.0 * zf - 1.0, 1.0);
 }
 """
 
-POINTS_FS = HEADER + LIGHTING + """
+POINTS_FS = HEADER + """
+#extension GL_ARB_conservative_depth : enable
+#ifdef GL_ARB_conservative_depth
+layout(depth_greater) out float gl_FragDepth;
+#endif
+""" + LIGHTING + """
 uniform mat4 vp;
 uniform mat4 inv_vp;
 uniform vec2 size;

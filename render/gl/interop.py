@@ -66,6 +66,9 @@ class GeometryBuffer:
             if reg:
                 dst = reg.map(dtype=src.dtype, shape=(self.capacity,))
                 wp.copy(dst, src, dest_offset=0, src_offset=start, count=n)
+                # unmap orders GL after CUDA work on *its* stream; Warp's stream may be
+                # another one, so wait for the copy (once per buffer and frame, not per step)
+                wp.synchronize_stream(wp.get_stream(src.device))
                 reg.unmap()
                 self.path = INTEROP
                 return n
@@ -73,6 +76,11 @@ class GeometryBuffer:
         self.buffer.write(np.ascontiguousarray(host).tobytes())
         self.path = COPY
         return n
+
+    def release(self) -> None:
+        """Unregister from CUDA first, then free the GL buffer."""
+        self._registered = None
+        self.buffer.release()
 
     def write_host(self, data: np.ndarray) -> int:
         """Write host data (small per-frame arrays such as instance matrices)."""

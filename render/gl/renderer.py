@@ -119,7 +119,18 @@ class GLRenderer:
             raise ValueError("GLRenderer needs width, height, samples >= 1")
         self.width, self.height, self.samples = int(width), int(height), int(samples)
         self.interop = interop
+        self._owns_ctx = ctx is None
         self.ctx = ctx if ctx is not None else create_context(backend=backend)
+        if self._owns_ctx:
+            self.ctx.gc_mode = "auto"  # GL objects dropped by Python are freed
+        with self.ctx:  # every GL call happens with this renderer's context current
+            self._create_targets()
+        self._point_slots: dict[str, tuple] = {}
+        self._mesh_slots: dict[str, _MeshSlot] = {}
+        self._line_slots: dict[str, list] = {}
+        self._ones = {}
+
+    def _create_targets(self) -> None:
         ctx = self.ctx
         sw, sh = self.sample_width, self.sample_height
         limit = ctx.info.get("GL_MAX_TEXTURE_SIZE", 16384)
@@ -138,10 +149,6 @@ class GLRenderer:
         self.resolve_prog = ctx.program(vertex_shader=S.FULLSCREEN_VS, fragment_shader=S.RESOLVE_FS)
         self.empty_vao = ctx.vertex_array(self.resolve_prog, [])
         self.corners = ctx.buffer(_f4([0, 0, 1, 0, 0, 1, 1, 1]).tobytes())
-        self._point_slots: dict[int, tuple] = {}
-        self._mesh_slots: dict[int, _MeshSlot] = {}
-        self._line_slots: dict[int, tuple] = {}
-        self._ones = {}
 
     @property
     def sample_width(self) -> int:
@@ -364,6 +371,10 @@ class GLRenderer:
     # -- frame --------------------------------------------------------------------------
     def draw(self, frame: Frame) -> None:
         """Run the pipeline for ``frame`` into the sample-resolution linear target."""
+        with self.ctx:
+            self._draw(frame)
+
+    def _draw(self, frame: Frame) -> None:
         ctx = self.ctx
         self.fbo.use()
         ctx.viewport = (0, 0, self.sample_width, self.sample_height)
@@ -385,10 +396,14 @@ class GLRenderer:
         live = {d.name for d in (*frame.points, *frame.meshes, *frame.lines)}
         for slots in (self._point_slots, self._mesh_slots, self._line_slots):
             for k in [k for k in slots if k not in live]:
-                del slots[k]
+                _release_slot(slots.pop(k))
 
     def resolve(self) -> np.ndarray:
         """Box filter + sRGB into RGBA8 and read back: (H, W, 4) uint8, row 0 on top."""
+        with self.ctx:
+            return self._resolve()
+
+    def _resolve(self) -> np.ndarray:
         ctx = self.ctx
         self.out_fbo.use()
         ctx.viewport = (0, 0, self.width, self.height)
@@ -403,13 +418,16 @@ class GLRenderer:
 
     def render(self, frame: Frame) -> np.ndarray:
         """Draw, resolve and copy back: (height, width, 4) uint8 sRGB, row 0 on top."""
-        self.draw(frame)
-        return self.resolve()
+        with self.ctx:  # current for this thread (several renderers, CUDA-GL interop)
+            self._draw(frame)
+            return self._resolve()
 
     def render_linear(self, frame: Frame) -> np.ndarray:
         """Linear float RGBA (height, width, 4), box-filtered on the host (tests)."""
-        self.draw(frame)
-        a = np.frombuffer(self.color.read(), np.float32).reshape(
+        with self.ctx:
+            self._draw(frame)
+            data = self.color.read()
+        a = np.frombuffer(data, np.float32).reshape(
             self.sample_height, self.sample_width, 4)[::-1]
         s = self.samples
         return a.reshape(self.height, s, self.width, s, 4).mean(axis=(1, 3))
@@ -427,10 +445,25 @@ class GLRenderer:
 
     def release(self) -> None:
         """Free the GL objects and the context."""
-        self._point_slots.clear()
-        self._mesh_slots.clear()
-        self._line_slots.clear()
-        self.ctx.release()
+        with self.ctx:
+            for slots in (self._point_slots, self._mesh_slots, self._line_slots):
+                for slot in slots.values():
+                    _release_slot(slot)
+                slots.clear()
+        if self._owns_ctx:
+            self.ctx.release()
+
+
+def _release_slot(slot) -> None:
+    """Free the GL buffers and vertex arrays of one drawable's slot."""
+    if isinstance(slot, _MeshSlot):
+        bufs, vao = (*slot.buffers(), slot.inst), getattr(slot, "vao", None)
+    else:  # (buffers, vao, ...) of points and lines
+        bufs, vao = slot[0], slot[1]
+    if vao is not None:
+        vao.release()
+    for b in bufs:
+        b.release()
 
 
 __all__ = ["GLRenderer", "GLUnavailable", "gl_blend", "BLEND_FACTORS", "BLEND_EQUATIONS",
