@@ -103,3 +103,56 @@ def test_run_shot_writes_usd_in_the_output_layout(fmt, tmp_path):
     np.testing.assert_array_equal(np.array(pts.GetPointsAttr().Get(3)),
                                   point_set_arrays(shot.frame().points[0])["points"])
     assert validate(stage).errors == []
+
+
+def _export(name: str, tmp_path, frames: int = 2):
+    """Run a shipped scene through UsdWriter; returns (stage, engine world matrices per frame,
+    the engine's SceneGraph)."""
+    from sim.procedural.scenegraph import SceneGraph
+
+    shot = render.load(name, device="cpu", frames=frames)
+    graph = next(v for v in shot.visuals if isinstance(v, SceneGraph))
+    w = UsdWriter(tmp_path / f"{name}.usdc", shot.fps)
+    worlds = []
+    for i in range(frames + 1):
+        if i:
+            shot.simulator.step_frame()
+        w.write(shot.frame())
+        worlds.append(graph.world_reference().copy())  # the engine's stack-based traversal
+    w.close()
+    return Usd.Stage.Open(str(tmp_path / f"{name}.usdc")), worlds, graph
+
+
+def test_car_wheels_are_instances_of_one_prototype_with_engine_world_matrices(tmp_path):
+    stage, worlds, graph = _export("car", tmp_path)
+    wheel_k = [p.name for p in graph.prototypes].index("wheel")
+    nodes = [i for i, k in enumerate(graph.prototype_np) if k == wheel_k]
+    assert len(nodes) == 4
+    geoms = [p for p in stage.Traverse() if p.GetName() == "geom" and p.IsInstance()
+             and p.GetParent().GetName() in {graph.names[i] for i in nodes}]
+    assert len(geoms) == 4
+    assert len({g.GetPrototype().GetPath() for g in geoms}) == 1  # one shared wheel
+    moved = False
+    for t, world in enumerate(worlds):
+        for g in geoms:
+            k = graph.names.index(g.GetParent().GetName())
+            got = _np_matrix(UsdGeom.Xformable(g).ComputeLocalToWorldTransform(Usd.TimeCode(t)))
+            np.testing.assert_allclose(got, world[k], atol=1e-4, err_msg=f"{g.GetPath()} t={t}")
+        moved |= not np.allclose(worlds[t][nodes[0]], worlds[0][nodes[0]])
+    assert moved, "the car should move over the sampled frames"
+
+
+def test_forest_branches_become_one_point_instancer(tmp_path):
+    stage, worlds, graph = _export("forest", tmp_path, frames=1)
+    assert validate(stage).errors == []
+    inst = [UsdGeom.PointInstancer(p) for p in stage.Traverse() if p.IsA(UsdGeom.PointInstancer)
+            and str(p.GetPath()).startswith("/World/Graph/")]
+    assert len(inst) == 1
+    ids = np.array(inst[0].GetIdsAttr().Get(0))
+    assert len(ids) > 512
+    xf = inst[0].ComputeInstanceTransformsAtTime(Usd.TimeCode(0), Usd.TimeCode(0))
+    got = np.array([_np_matrix(m) for m in xf])
+    want = worlds[0][ids]
+    np.testing.assert_allclose(got[:, :3, 3], want[:, :3, 3], atol=1e-5)  # positions exact
+    scale = np.linalg.norm(want[:, :3, :3], axis=1).max()
+    np.testing.assert_allclose(got[:, :3, :3], want[:, :3, :3], atol=2e-3 * scale)  # quath
