@@ -127,6 +127,11 @@ def _make(law: PairLaw, fast_math: bool, tile: int, ilp: int, unroll: bool) -> S
     energy = law.energy
     TILE = wp.constant(tile)
     check_self = not law.self_safe
+    # separable laws: sum unit_force, multiply by p[0] * si once per body
+    separable = law.unit_force is not None
+    pair = law.unit_force if separable else law.force
+    if isinstance(pair, dict):
+        pair = pair[fast_math]
     owner = _NAMES.setdefault(law.name, law)
     if owner != law:
         raise ValueError(f"two different pair laws are both named '{law.name}'; "
@@ -241,9 +246,11 @@ def _make(law: PairLaw, fast_math: bool, tile: int, ilp: int, unroll: bool) -> S
                     if wp.static(check_self):
                         j = k * TILE + jj
                         if j != i and j < n:
-                            f += force(wp.vec3(bj[0], bj[1], bj[2]) - xi, si, bj[3], params)
+                            f += pair(wp.vec3(bj[0], bj[1], bj[2]) - xi, si, bj[3], params)
                     else:
-                        f += force(wp.vec3(bj[0], bj[1], bj[2]) - xi, si, bj[3], params)
+                        f += pair(wp.vec3(bj[0], bj[1], bj[2]) - xi, si, bj[3], params)
+            if wp.static(separable):
+                f = f * (params[0] * si)
             if valid:
                 forces[i] = forces[i] + f
 
@@ -282,12 +289,15 @@ def _make(law: PairLaw, fast_math: bool, tile: int, ilp: int, unroll: bool) -> S
                         j = k * TILE + jj
                         if j < n:
                             if j != i0:
-                                f0 += force(xj - x0, s0, bj[3], params)
+                                f0 += pair(xj - x0, s0, bj[3], params)
                             if j != i1:
-                                f1 += force(xj - x1, s1, bj[3], params)
+                                f1 += pair(xj - x1, s1, bj[3], params)
                     else:
-                        f0 += force(xj - x0, s0, bj[3], params)
-                        f1 += force(xj - x1, s1, bj[3], params)
+                        f0 += pair(xj - x0, s0, bj[3], params)
+                        f1 += pair(xj - x1, s1, bj[3], params)
+            if wp.static(separable):
+                f0 = f0 * (params[0] * s0)
+                f1 = f1 * (params[0] * s1)
             if i0 < n:
                 forces[i0] = forces[i0] + f0
             if i1 < n:

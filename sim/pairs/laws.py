@@ -13,6 +13,11 @@ Contract: both return 0 when ``si == 0`` or ``sj == 0`` (dead particles and the 
 padding of the tiled kernel carry s = 0). A law is *self-safe* when it also returns a
 finite value (0) at ``d = 0``; the tiled kernel then skips the per-pair ``j != i`` test.
 
+Optionally a law may give ``unit_force`` with ``force(d, si, sj, p) == (p[0] * si) *
+unit_force(d, si, sj, p)``: the tiled kernel then sums ``unit_force`` and applies the
+constant factor once per body instead of once per pair (two multiplies less per
+interaction on the hot path); the oracle keeps calling ``force``, so tests cross-check both.
+
 Writing your own (see ``docs/pairs.md``)::
 
     @wp.func
@@ -36,7 +41,7 @@ import warp as wp
 __all__ = ["PairLaw", "INVERSE_SQUARE_SOFT", "INVERSE_SQUARE_POINT", "LENNARD_JONES", "YUKAWA"]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class PairLaw:
     """A pair law: a name (cache key of its generated kernels), its force and energy
     ``@wp.func``s and whether it is self-safe (finite at d = 0)."""
@@ -45,10 +50,28 @@ class PairLaw:
     force: object
     energy: object
     self_safe: bool = False
+    # optional: force == (p[0] * si) * unit_force (see module doc); a @wp.func, or a dict
+    # {False: precise, True: fast_math variant}
+    unit_force: object = None
 
     def __post_init__(self) -> None:
         if not self.name.isidentifier() or not self.name.isascii():
             raise ValueError(f"PairLaw name must be an ASCII identifier, got '{self.name}'")
+
+
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
+return rsqrtf(x);
+#else
+return 1.0f / wp::sqrt(x);
+#endif
+""")
+def rsqrt_approx(x: float) -> float:
+    """1/sqrt(x) as one MUFU.RSQ on CUDA (about 2 ulp), IEEE 1/sqrt on the CPU. Used only
+    by the fast_math kernels: CUDA fast math alone compiles 1/sqrt to sqrt.approx +
+    div.approx (two MUFU ops and a multiply) of the same accuracy class. (NVRTC defines
+    __USE_FAST_MATH__ even without --use_fast_math here, so the choice is made in Python.)"""
+    ...
 
 
 # -- inverse square: gravitation (p0 = G) and Coulomb (p0 = -k) --------------------------
@@ -61,6 +84,23 @@ def inverse_square_soft_force(d: wp.vec3, si: float, sj: float, p: wp.vec4):
     inv = 1.0 / wp.sqrt(r2)
     inv3 = inv * inv * inv
     return d * ((p[0] * si) * sj * inv3)
+
+
+def _make_unit(fast: bool, guard: bool):
+    @wp.func
+    def unit(d: wp.vec3, si: float, sj: float, p: wp.vec4):
+        # the hot loop: 3 FADD, 3 FFMA (eps^2 folded into the dot), RSQ, 3 FMUL, 3 FFMA
+        r2 = d[0] * d[0] + (d[1] * d[1] + (d[2] * d[2] + p[1]))
+        inv = float(0.0)
+        if wp.static(fast):
+            inv = rsqrt_approx(r2)
+        else:
+            inv = 1.0 / wp.sqrt(r2)
+        if wp.static(guard):
+            inv = wp.where(r2 > 0.0, inv, 0.0)
+        return d * (sj * (inv * inv * inv))
+
+    return unit
 
 
 @wp.func
@@ -86,9 +126,13 @@ def inverse_square_point_energy(d: wp.vec3, si: float, sj: float, p: wp.vec4):
 
 
 INVERSE_SQUARE_SOFT = PairLaw("inverse_square_soft", inverse_square_soft_force,
-                              inverse_square_soft_energy, self_safe=True)
+                              inverse_square_soft_energy, self_safe=True,
+                              unit_force={False: _make_unit(False, False),
+                                          True: _make_unit(True, False)})
 INVERSE_SQUARE_POINT = PairLaw("inverse_square_point", inverse_square_point_force,
-                               inverse_square_point_energy, self_safe=True)
+                               inverse_square_point_energy, self_safe=True,
+                               unit_force={False: _make_unit(False, True),
+                                           True: _make_unit(True, True)})
 
 
 # -- Lennard-Jones, truncated and shifted: p = (epsilon, sigma^2, rc^2, U_LJ(rc)) -----------
