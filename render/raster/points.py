@@ -147,6 +147,8 @@ def shade_points(
     if ortho != 0:
         v = -view_dir
     rgb = shade(lights, p, n, v, colors[pid], material)
+    if material.shading == 3:  # unlit: the particle's color plus emission
+        rgb = colors[pid] + material.emission
     color[y, x] = wp.vec4(rgb[0], rgb[1], rgb[2], 1.0)
     depth[y, x] = window_depth(p, vp)
 

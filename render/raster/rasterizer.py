@@ -46,8 +46,9 @@ class Rasterizer:
         self._device = device
         self.fb: Framebuffer | None = None
         self.triangles: TrianglePipeline | None = None
-        if hidden_surface is not None:
-            HiddenSurface(hidden_surface)  # validates
+        if hidden_surface is not None and hidden_surface not in ("zbuffer", "painter"):
+            raise ValueError(f"hidden_surface {hidden_surface!r}: expected 'zbuffer' or "
+                             "'painter'")
         self.hidden_surface = hidden_surface
         if isinstance(depth_func, str):
             try:
