@@ -134,7 +134,8 @@ def bench_usd_export(b: Bench) -> None:
               baseline_timing=Timing(raw["seconds"], 0.0, 1), device="cpu",
               peak_rss_mib=round(r["peak_rss_mib"], 1),
               rss_before_mib=round(r["rss_before_mib"], 1),
-              file_mb=round(r["bytes"] / 1e6, 2), mb_per_s=round(r["bytes"] / 1e6 / r["seconds"], 1))
+              file_mb=round(r["bytes"] / 1e6, 2),
+              mb_per_s=round(r["bytes"] / 1e6 / r["seconds"], 1))
 
 
 if __name__ == "__main__":

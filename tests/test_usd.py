@@ -13,8 +13,17 @@ pxr = pytest.importorskip("pxr")
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade  # noqa: E402
 
 from render.camera import look_at  # noqa: E402
-from render.frame import (Camera, Frame, Light, LightKind, LineSetDrawable,  # noqa: E402
-                          Material, MeshDrawable, PointSetDrawable, SceneGraphRef)
+from render.frame import (  # noqa: E402
+    Camera,
+    Frame,
+    Light,
+    LightKind,
+    LineSetDrawable,
+    Material,
+    MeshDrawable,
+    PointSetDrawable,
+    SceneGraphRef,
+)
 from render.usd import UsdWriter, roughness_from_shininess, validate  # noqa: E402
 from render.usd import _convert as C  # noqa: E402
 
@@ -475,7 +484,8 @@ def test_engine_scene_graph_world_matrices_match_usd(tmp_path):
     w.close()
     stage = Usd.Stage.Open(str(path))
     assert validate(stage).errors == []
-    cache = {p.GetName(): p for p in stage.Traverse() if str(p.GetPath()).startswith("/World/Graph/")}
+    cache = {p.GetName(): p for p in stage.Traverse()
+             if str(p.GetPath()).startswith("/World/Graph/")}
     assert len(cache) == g.node_count
     for i, world in enumerate(worlds):
         xc = UsdGeom.XformCache(Usd.TimeCode(i))

@@ -352,7 +352,8 @@ class StageAuthor:
             self._primvar(inst, key, arr, tc)
         invisible = np.isin(a["ids"], a["invisible"])
         pad = float(r.max()) if r.size else 0.0
-        inst.CreateExtentAttr().Set(Vt.Vec3fArray.FromNumpy(C.points_extent(p[~invisible], pad)), tc)
+        ext = C.points_extent(p[~invisible], pad)
+        inst.CreateExtentAttr().Set(Vt.Vec3fArray.FromNumpy(ext), tc)
 
     def _mesh_geometry(self, mesh: UsdGeom.Mesh, a: dict, tc, first: bool, double_sided):
         p = a["points"]
@@ -473,7 +474,7 @@ class _GraphAuthor:
         stage.CreateClassPrim("/World/Prototypes")
         self.proto_paths = []
         used: set[str] = set()
-        for k, m in enumerate(g["prototypes"]):
+        for m in g["prototypes"]:
             base = C.prim_name(m["name"])
             nm, j = base, 1
             while nm in used:
@@ -512,7 +513,7 @@ class _GraphAuthor:
                 geom.GetPrim().SetInstanceable(True)
                 author._bind(geom.GetPrim(), mat)  # bound on the instance: inherited inside
         self.instancers = {}
-        for k, idx in self.pi_nodes.items():
+        for k in self.pi_nodes:
             ppath, mat = self.proto_paths[k]
             path = f"/World/Graph/{C.prim_name(g['prototypes'][k]['name'])}_instances"
             inst, protos = author._instancer(path)
