@@ -236,6 +236,7 @@ def test_grid_matches_oracle(seed, fast_math):
     assert np.abs(oracle - ref).max() < 1e-4 * scale
     for f in lj[1:]:
         assert np.abs(_eval(f, model) - oracle).max() < 1e-4 * scale
+    assert np.array_equal(_eval(lj[1], model), _eval(lj[1], model))  # same bits twice
     yo = _eval(yk[0], model)
     for f in yk[1:]:
         assert np.abs(_eval(f, model) - yo).max() < 1e-4 * np.abs(yo).max()

@@ -79,3 +79,15 @@ def test_plummer_sphere_stays_in_virial_equilibrium():
     assert max(abs(r - 1.0) for r in ratios) < 0.15, ratios
     e_end = s.diagnostics()["energy"]
     assert abs(e_end - e_start) < 0.01 * abs(e_start), (e_start, e_end)
+
+
+def test_tree_energy_close_to_exact_and_deterministic():
+    tree = Gravitation(softening=0.01, method="tree", theta=0.5)
+    exact = Gravitation(softening=0.01, method="all_pairs")
+    model, _, _ = _plummer_model(2000, 7, [tree, exact])
+    st = model.state()
+    e_tree, e_exact = tree.energy(model, st), exact.energy(model, st)
+    assert abs(e_tree - e_exact) < 2e-3 * abs(e_exact), (e_tree, e_exact)
+    # same input, same bits (stable sort, order-free bounds, per-thread sums)
+    a, b = _eval(tree, model, st), _eval(tree, model, st)
+    assert np.array_equal(a, b)

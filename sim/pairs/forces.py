@@ -231,10 +231,23 @@ class Gravitation(PairForce):
             from .tree import BarnesHutTree
 
             self.tree = BarnesHutTree(model.particle_count, model.device)
+            self._tree_scratch = wp.zeros(model.particle_count, dtype=wp.vec3,
+                                          device=model.device)
 
     def _apply_tree(self, model, state, forces) -> None:
         self.tree.build(self._bodies)
         self.tree.forces(self.G, self.softening, self.theta, forces)
+
+    def energy(self, model, state) -> float:
+        """Potential energy [J]; with ``method="tree"`` the tree's own estimate (same
+        opening angle as the forces, O(n log n)), else the exact pair sum."""
+        if self.method != "tree" or model.particle_count == 0:
+            return super().energy(model, state)
+        self.pack(state)
+        self.tree.build(self._bodies)
+        scratch = self._tree_scratch
+        self.tree.forces(self.G, self.softening, self.theta, scratch)
+        return self.tree.energy()
 
 
 class Coulomb(PairForce):

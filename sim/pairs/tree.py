@@ -187,10 +187,12 @@ def _radix_tree(
 
 
 @wp.func
-def _gravity(d: wp.vec3, gmi_mj: float, eps2: float):
+def _gravity(d: wp.vec3, mj: float, eps2: float):
+    # (unit force per G m_i, potential per -G m_i)
     r2 = wp.dot(d, d) + eps2
     inv = wp.where(r2 > 0.0, 1.0 / wp.sqrt(r2), 0.0)
-    return d * (gmi_mj * inv * inv * inv)
+    minv = mj * inv
+    return d * (minv * inv * inv), minv
 
 
 @wp.kernel
@@ -211,6 +213,7 @@ def _traverse(
     # Out:
     forces: wp.array[wp.vec3],
     counts: wp.array[wp.int32],
+    potential: wp.array[float],
 ):
     t = wp.tid()
     bt = sorted_bodies[t]
@@ -218,6 +221,7 @@ def _traverse(
     gm = G * bt[3]
     code = codes[t]
     f = wp.vec3(0.0)
+    phi = float(0.0)
     count = int(0)
     stack = vec64i()
     stack[0] = 0
@@ -232,7 +236,9 @@ def _traverse(
             k = node - leaf0
             if k != t:
                 bk = sorted_bodies[k]
-                f += _gravity(wp.vec3(bk[0], bk[1], bk[2]) - xi, gm * bk[3], eps2)
+                df, dphi = _gravity(wp.vec3(bk[0], bk[1], bk[2]) - xi, bk[3], eps2)
+                f += df
+                phi += dphi
                 count += 1
         else:
             c = node_com[node]
@@ -242,7 +248,9 @@ def _traverse(
             inside = (code >> shift) == (cell[1] >> shift)
             far = node_size2[node] < theta2 * wp.dot(d, d)
             if (far and not inside) or sp >= STACK - 2:
-                f += _gravity(d, gm * c[3], eps2)
+                df, dphi = _gravity(d, c[3], eps2)
+                f += df
+                phi += dphi
                 count += 1
             else:
                 ch = children[node]
@@ -250,8 +258,18 @@ def _traverse(
                 stack[sp + 1] = ch[0]
                 sp += 2
     i = order[t]
-    forces[i] = forces[i] + f
+    forces[i] = forces[i] + f * gm
     counts[i] = count
+    # U_i = -G m_i sum m_j / r_ij; the system energy is 1/2 sum U_i
+    potential[i] = -gm * phi
+
+
+@wp.kernel
+def _half_sum(values: wp.array[float], n: int, out: wp.array[wp.float64]):
+    acc = wp.float64(0.0)
+    for i in range(n):
+        acc += wp.float64(values[i])
+    out[0] = wp.float64(0.5) * acc
 
 
 class BarnesHutTree:
@@ -278,6 +296,8 @@ class BarnesHutTree:
         self.node_cell = wp.zeros(k, dtype=wp.vec3i, device=d)
         self.node_size2 = wp.zeros(k, dtype=float, device=d)
         self.counts = wp.zeros(m, dtype=wp.int32, device=d)
+        self.potential = wp.zeros(m, dtype=float, device=d)
+        self._pe = wp.zeros(1, dtype=wp.float64, device=d)
 
     def build(self, bodies: wp.array) -> None:
         """Rebuild from packed bodies (x, y, z, m) (``wp.vec4``, length n)."""
@@ -306,7 +326,16 @@ class BarnesHutTree:
                   inputs=[float(G), float(softening) ** 2, float(theta) ** 2, self.n, self.keys,
                           self.values, self.sorted_bodies, self.children, self.node_com,
                           self.node_cell, self.node_size2],
-                  outputs=[forces, self.counts], device=self.device)
+                  outputs=[forces, self.counts, self.potential], device=self.device)
+
+    def energy(self) -> float:
+        """Potential energy of the last walk, 1/2 sum_i U_i [J] (tree-approximate, the
+        same approximation as the forces; syncs the host)."""
+        if self.n == 0:
+            return 0.0
+        wp.launch(_half_sum, dim=1, inputs=[self.potential, self.n], outputs=[self._pe],
+                  device=self.device)
+        return float(self._pe.numpy()[0])
 
     def interaction_count(self) -> int:
         """Interactions (body-body + body-node) of the last walk (syncs the host)."""
