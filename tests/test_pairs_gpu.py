@@ -1,0 +1,58 @@
+"""CUDA variants (marked gpu, deselected without a GPU): the same kernels on CUDA agree with
+the CPU oracle; the tree and grid build inside a captured CUDA graph."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import warp as wp
+
+import sim
+from sim.pairs import Gravitation, LennardJones, plummer_sphere
+
+pytestmark = pytest.mark.gpu
+
+
+def _forces(f_factory, x, m, device):
+    b = sim.ModelBuilder(gravity=(0.0, 0.0, 0.0))
+    b.add_particles(x, masses=m)
+    f = b.add_force(f_factory())
+    model = b.finalize(device)
+    out = wp.zeros(model.particle_count, dtype=wp.vec3, device=device)
+    f.apply(model, model.state(), out)
+    return out.numpy().astype(np.float64)
+
+
+@pytest.mark.parametrize("fast_math", [False, True])
+@pytest.mark.parametrize("method", ["all_pairs", "tiled", "tree"])
+def test_cuda_gravity_matches_cpu_oracle(cuda_device, method, fast_math):
+    n = 5000  # not a multiple of any tile
+    x, _ = plummer_sphere(n, np.random.default_rng(0))
+    ref = _forces(lambda: Gravitation(softening=0.01), x, 1.0 / n, "cpu")
+    got = _forces(lambda: Gravitation(softening=0.01, method=method, fast_math=fast_math,
+                                      theta=0.0), x, 1.0 / n, cuda_device)
+    # fast_math: rsqrt.approx (~2 ulp) and flushed denormals; summation order differs
+    tol = 1e-4 if fast_math else 2e-5
+    assert np.abs(got - ref).max() < tol * np.abs(ref).max()
+
+
+def test_cuda_lj_grid_matches_cpu(cuda_device):
+    rng = np.random.default_rng(1)
+    g = np.stack(np.meshgrid(*[np.arange(12)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    x = (g * 1.15 + rng.uniform(-0.2, 0.2, g.shape)).astype(np.float32)
+    ref = _forces(lambda: LennardJones(method="all_pairs"), x, 1.0, "cpu")
+    got = _forces(lambda: LennardJones(method="grid"), x, 1.0, cuda_device)
+    assert np.abs(got - ref).max() < 1e-4 * np.abs(ref).max()
+
+
+@pytest.mark.parametrize("scene, overrides", [
+    ("galaxy_collision", ["plummer[0].count=3000", "plummer[1].count=3000"]),
+    ("lennard_jones_crystal", []),
+    ("coulomb_crystal", []),
+])
+def test_cuda_graph_capture_of_pair_scenes(run_scene, cuda_device, scene, overrides):
+    # step_frame captures the substeps (tree build: sort + scan; grid build) as a graph
+    shot = run_scene(scene, frames=3, overrides=overrides, device="cuda:0")
+    assert shot.simulator.use_graph and shot.simulator._graphs
+    d = shot.simulator.diagnostics()
+    assert np.isfinite(d["energy"])
