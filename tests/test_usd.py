@@ -558,3 +558,22 @@ def test_frames_are_copied_before_the_simulation_moves_on(tmp_path):
     np.testing.assert_array_equal(np.array(inst.GetPositionsAttr().Get(0)), want_p)
     cloth = UsdGeom.Mesh(stage.GetPrimAtPath("/World/cloth"))
     np.testing.assert_array_equal(np.array(cloth.GetPointsAttr().Get(0)), want_m)
+
+
+def test_unsaved_bytes_trigger_a_save_and_graph_topology_is_fixed(tmp_path):
+    path = tmp_path / "bytes.usdc"
+    w = UsdWriter(path, fps=24, save_every=1000, max_unsaved_mb=1e-3, instancer=False)
+    w.write(make_frame(0, points=[particle_set(64, np.ones(64, bool), 0, name="p")]))
+    w.flush()  # 64 particles > 1 kB unsaved: the worker saved without waiting 1000 frames
+    assert Sdf.Layer.OpenAsAnonymous(str(path)).ListTimeSamplesForPath("/World/p.points") == [0]
+    wheel, body = box_mesh("wheel"), box_mesh("body")
+    w.write(make_frame(1, graph=car_graph(0.0, wheel, body)))
+    g = car_graph(0.1, wheel, body)
+    g.names, g.parents = g.names[:-1], g.parents[:-1]  # a node vanished
+    g.translate, g.orient, g.scale, g.prototype = (g.translate[:-1], g.orient[:-1],
+                                                   g.scale[:-1], g.prototype[:-1])
+    w.write(make_frame(2, graph=g))
+    with pytest.raises(ValueError, match="fixed hierarchy"):
+        w.flush()
+    with pytest.raises(ValueError):
+        w.close()

@@ -458,6 +458,7 @@ class _GraphAuthor:
         names, parents, proto = g["names"], np.asarray(g["parents"]), np.asarray(g["prototype"])
         n = len(names)
         self.n = n
+        self.parents = parents.copy()
         children = np.bincount(parents[parents >= 0], minlength=n) if n else np.zeros(0, int)
         leaf = children == 0
         self.pi_nodes: dict[int, np.ndarray] = {}
@@ -529,6 +530,9 @@ class _GraphAuthor:
         self.seen_t = np.full(n, -1, np.int64)
 
     def write(self, g: dict, t: int) -> None:
+        if len(g["names"]) != self.n or not np.array_equal(g["parents"], self.parents):
+            raise ValueError("the scene graph's nodes changed during the shot; USD export "
+                             "needs a fixed hierarchy (animate T.R.S instead)")
         stage = self.a.stage
         T = np.asarray(g["translate"], np.float64)
         Q = np.asarray(g["orient"], np.float64)

@@ -56,6 +56,8 @@ class UsdWriter:
         save_every: Save the file every this many frames (bounds memory for ``.usdc``;
             0 = only on :meth:`save` / :meth:`close`). Default 10 for ``.usdc``, 0 for
             ``.usda``.
+        max_unsaved_mb: Also save once this many MB of array data are unsaved (``.usdc``
+            with ``save_every`` > 0), so big frames keep the same memory bound.
         aspect: Image width / height, for the camera's horizontal aperture.
         instancer_threshold: Scene-graph leaves of one symbol above this count go into a
             PointInstancer instead of one instanceable prim each.
@@ -68,8 +70,8 @@ class UsdWriter:
 
     def __init__(self, path: str | os.PathLike, fps: float, *, resume: bool = False,
                  instancer: bool | str | Iterable[str] = "auto", save_every: int | None = None,
-                 aspect: float = 16 / 9, instancer_threshold: int = 512,
-                 queue_frames: int = 4):
+                 max_unsaved_mb: float = 256.0, aspect: float = 16 / 9,
+                 instancer_threshold: int = 512, queue_frames: int = 4):
         author = _pxr()
         from pxr import Sdf, Usd
 
@@ -84,6 +86,8 @@ class UsdWriter:
         self.instancer = instancer if isinstance(instancer, (bool, str)) else set(instancer)
         self.save_every = (0 if self.path.suffix == ".usda" else 10) if save_every is None \
             else int(save_every)
+        self.max_unsaved = float(max_unsaved_mb) * 1e6
+        self._unsaved = 0.0
         ident = str(self.path.resolve())
         if resume and self.path.exists():
             self.stage = Usd.Stage.Open(ident)
@@ -150,7 +154,10 @@ class UsdWriter:
             mat = frame.materials.get(m.material) or frame.material(m.material)
             meshes.append((m.name, mesh_arrays(m, geometry=first or m.deforming), m.material,
                            m.deforming, not mat.cull_backfaces))
-        return {"index": int(frame.index), "materials": mats,
+        nbytes = sum(a.nbytes for _, _, arrays, _ in points for a in arrays.values()
+                     if isinstance(a, np.ndarray))
+        nbytes += sum(a.nbytes for _, arrays, _, _, _ in meshes for a in arrays.values())
+        return {"index": int(frame.index), "materials": mats, "nbytes": nbytes,
                 "camera": dataclasses.replace(frame.camera) if frame.camera else None,
                 "lights": [dataclasses.replace(li) for li in frame.lights],
                 "points": points, "meshes": meshes, "graph": graph,
@@ -195,6 +202,7 @@ class UsdWriter:
     def _save_locked(self) -> None:
         self.stage.GetRootLayer().Save()
         self._since_save = 0
+        self._unsaved = 0.0
 
     def close(self) -> Path:
         """Save, stop the worker and release the stage; returns the file."""
@@ -234,5 +242,7 @@ class UsdWriter:
             self.stage.SetEndTimeCode(i)
         self.frames_written += 1
         self._since_save += 1
-        if self.save_every and self._since_save >= self.save_every:
+        self._unsaved += item.get("nbytes", 0)
+        if self.save_every and (self._since_save >= self.save_every
+                                or self._unsaved >= self.max_unsaved):
             self._save_locked()
