@@ -292,3 +292,22 @@ def test_wave_drops_are_seeded_and_damped():
     a, b_, c = run(1), run(1), run(2)
     assert np.array_equal(a, b_) and not np.array_equal(a, c)
     assert np.abs(a).max() > 1e-4
+
+
+@pytest.mark.gpu
+def test_cuda_matches_cpu(cuda_device):
+    """The CUDA gather path (one graph per frame) against the CPU single-pass path: same
+    physics up to float rounding order (a smooth drape over 30 frames: < 1 mm)."""
+    def run(dev, solver):
+        b = sim.ModelBuilder()
+        sim.add_cloth_grid(b, corner=(-0.5, 1.0, 0.5), edge_u=(1, 0, 0), edge_v=(0, 0, -1),
+                           resolution=(12, 12), mass=0.1, stiffness=300.0, bend_stiffness=5.0,
+                           damping=0.05)
+        b.add_sphere_collider((0.0, 0.5, 0.0), 0.3, restitution=0.0, friction=0.3)
+        model = b.finalize(dev)
+        s = sim.Simulator(model, sim.make_solver(solver, model), fps=30, substeps=20)
+        s.run(30)
+        return s.state.particle_x.numpy()
+
+    for solver in ("springs", "springs_implicit"):
+        np.testing.assert_allclose(run(cuda_device, solver), run("cpu", solver), atol=1e-3)

@@ -82,6 +82,36 @@ def accumulate_springs(
 
 
 @wp.kernel
+def scatter_springs(
+    # Model (one entry per spring):
+    ends: wp.array[wp.vec2i],
+    rest: wp.array[float],
+    group: wp.array[wp.int32],
+    group_kc: wp.array[wp.vec2],
+    # State in:
+    x: wp.array[wp.vec3],
+    v: wp.array[wp.vec3],
+    # Out (accumulated):
+    forces: wp.array[wp.vec3],
+):
+    """One thread per spring, atomics into both ends: the CPU path. CPU kernels run
+    serially, so the summation order (spring order) and the bits are fixed; CUDA uses the
+    gather kernels instead (atomics there would make the order racy)."""
+    s = wp.tid()
+    ij = ends[s]
+    i = ij[0]
+    j = ij[1]
+    kc = group_kc[group[s]]
+    d = x[j] - x[i]
+    l = wp.length(d)
+    if l > 0.0:
+        u = d / l
+        f = u * (kc[0] * (l - rest[s]) + kc[1] * wp.dot(v[j] - v[i], u))
+        wp.atomic_add(forces, i, f)
+        wp.atomic_sub(forces, j, f)
+
+
+@wp.kernel
 def spring_energy(
     # Model:
     offsets: wp.array[wp.int32],
@@ -129,12 +159,21 @@ def step_semi_implicit(
     v_out: wp.array[wp.vec3],
     time_out: wp.array[wp.float64],
 ):
-    """Springs + local forces + semi-implicit Euler + colliders + guard, fused."""
+    """Springs + local forces + semi-implicit Euler + colliders + guard, fused.
+
+    ``has_other``: 0 = springs gathered here and nothing else; 1 = also add f_other;
+    2 = f_other already holds every coupled force (the CPU scatter path): add it and clear
+    it for the next step."""
     tid = wp.tid()
     advance_time(tid, time_in, time_out, dt)
     x = x_in[tid]
     v = v_in[tid]
     w = inv_mass[tid]
+    fo = wp.vec3(0.0)
+    if has_other != 0:
+        fo = f_other[tid]
+        if has_other == 2:
+            f_other[tid] = wp.vec3(0.0)
     if alive[tid] == 0:
         x_out[tid] = x
         v_out[tid] = v
@@ -143,11 +182,77 @@ def step_semi_implicit(
         x_out[tid] = x + v * dt
         v_out[tid] = v
         return
-    f = local_force(v, mass[tid], params) + spring_gather(
-        tid, x, v, offsets, codes, rest, group_kc, x_in, v_in)
-    if has_other != 0:
-        f = f + f_other[tid]
+    f = local_force(v, mass[tid], params) + fo
+    if has_other != 2:
+        f = f + spring_gather(tid, x, v, offsets, codes, rest, group_kc, x_in, v_in)
     v_new = v + f * (w * dt)
+    x_new, v_new = collide(x + v_new * dt, v_new, radius[tid], colliders)
+    guard_check(tid, x_new, v_new, substep, guard)
+    x_out[tid] = x_new
+    v_out[tid] = v_new
+
+
+@wp.kernel
+def step_semi_implicit_serial(
+    # Model:
+    mass: wp.array[float],
+    inv_mass: wp.array[float],
+    radius: wp.array[float],
+    params: ForceParams,
+    colliders: ColliderParams,
+    guard: GuardParams,
+    up_offsets: wp.array[wp.int32],  # CSR of the springs to higher-index partners only
+    up_codes: wp.array[wp.int32],
+    up_rest: wp.array[float],
+    group_kc: wp.array[wp.vec2],
+    # State in:
+    x_in: wp.array[wp.vec3],
+    v_in: wp.array[wp.vec3],
+    alive: wp.array[wp.int32],
+    time_in: wp.array[wp.float64],
+    dt: float,
+    substep: int,
+    # Scratch (in / out): forces carried forward to higher particles; zero between steps,
+    # and may hold other coupled forces accumulated before this launch
+    f_acc: wp.array[wp.vec3],
+    # State out:
+    x_out: wp.array[wp.vec3],
+    v_out: wp.array[wp.vec3],
+    time_out: wp.array[wp.float64],
+):
+    """The CPU path of the fused step: one pass, each spring evaluated once.
+
+    CPU kernels run their threads serially in index order, so when thread i runs, every
+    spring (j, i) with j < i has already added its force to f_acc[i]; thread i adds its own
+    springs (i, j > i) to both ends and then integrates particle i. Never launched on CUDA
+    (there the gather kernel, which needs no ordering, is used)."""
+    tid = wp.tid()
+    advance_time(tid, time_in, time_out, dt)
+    x = x_in[tid]
+    v = v_in[tid]
+    fs = f_acc[tid]
+    f_acc[tid] = wp.vec3(0.0)
+    for e in range(up_offsets[tid], up_offsets[tid + 1]):
+        code = up_codes[e]
+        j = code >> GROUP_BITS
+        kc = group_kc[code & GROUP_MASK]
+        d = x_in[j] - x
+        l = wp.length(d)
+        if l > 0.0:
+            u = d * (1.0 / l)
+            fe = u * (kc[0] * (l - up_rest[e]) + kc[1] * wp.dot(v_in[j] - v, u))
+            fs = fs + fe
+            f_acc[j] = f_acc[j] - fe
+    w = inv_mass[tid]
+    if alive[tid] == 0:
+        x_out[tid] = x
+        v_out[tid] = v
+        return
+    if w == 0.0:
+        x_out[tid] = x + v * dt
+        v_out[tid] = v
+        return
+    v_new = v + (local_force(v, mass[tid], params) + fs) * (w * dt)
     x_new, v_new = collide(x + v_new * dt, v_new, radius[tid], colliders)
     guard_check(tid, x_new, v_new, substep, guard)
     x_out[tid] = x_new

@@ -28,10 +28,46 @@ def _empty_springs(model) -> Springs:
 
 
 class _SpringSolverBase(Solver):
+    """Finds the model's springs and replays each step's launches from recorded
+    ``wp.Launch`` objects: packing ~20 kernel arguments in Python costs more than a small
+    CPU kernel, and a step with a given (states, dt, substep) always launches the same list.
+    Other forces' ``apply`` stays a live call."""
+
+    MAX_RECORDED = 64
+
     def __init__(self, model) -> None:
         super().__init__(model)
         self.springs = find_springs(model) or _empty_springs(model)
         self.others = [f for f in model.forces if f is not self.springs]
+        self._seqs: dict = {}
+
+    @staticmethod
+    def _key(state_in, state_out, dt: float, substep: int) -> tuple:
+        return (id(state_in), state_in.particle_x.ptr, id(state_out), state_out.particle_x.ptr,
+                float(dt), int(substep))
+
+    def _replay(self, key, build) -> None:
+        seq = self._seqs.get(key)
+        if seq is not None:
+            for fn in seq:
+                fn()
+            return
+        seq = []
+        build(seq)
+        if len(self._seqs) >= self.MAX_RECORDED:
+            self._seqs.clear()
+        self._seqs[key] = seq
+
+    def _launch(self, seq: list, kernel, dim: int, inputs, outputs=(), block_dim: int = 256):
+        cmd = wp.launch(kernel, dim=dim, inputs=list(inputs), outputs=list(outputs),
+                        device=self.model.device, block_dim=block_dim, record_cmd=True)
+        cmd.launch()
+        seq.append(cmd.launch)
+
+    @staticmethod
+    def _call(seq: list, fn) -> None:
+        fn()
+        seq.append(fn)
 
     def _eval_others(self, state) -> int:
         if not self.others:
@@ -71,6 +107,7 @@ class SolverSprings(_SpringSolverBase):
         bound = self.springs.stable_dt(model) if self.springs.spring_count else None
         self.max_dt = safety * bound if (auto_substeps and bound) else None
         self._scratch = None
+        self._f = None
 
     def inner_steps(self, dt: float) -> int:
         """Fused steps one ``step(dt)`` takes (> 1 only with ``auto_substeps``)."""
@@ -114,17 +151,42 @@ class SolverSprings(_SpringSolverBase):
         return s
 
     def _step(self, state_in, state_out, dt: float, substep: int) -> None:
+        self._replay(self._key(state_in, state_out, dt, substep),
+                     lambda seq: self._build_step(seq, state_in, state_out, dt, substep))
+
+    def _build_step(self, seq, state_in, state_out, dt: float, substep: int) -> None:
         m = self.model
-        has_other = self._eval_others(state_in)
-        wp.launch(
-            K.step_semi_implicit, dim=m.particle_count,
-            inputs=[m.particle_mass, m.particle_inv_mass, m.particle_radius, m.force_params,
-                    m.collider_params, self.guard.params, *self.springs.kernel_args(),
-                    state_in.particle_x, state_in.particle_v, state_in.particle_f, has_other,
-                    state_in.particle_alive, state_in.time, float(dt), int(substep)],
-            outputs=[state_out.particle_x, state_out.particle_v, state_out.time],
-            device=m.device,
-        )
+        sp = self.springs
+        f_other = state_in.particle_f
+        if m.device.is_cuda or sp.spring_count == 0:
+            has_other = 1 if self.others else 0
+            if has_other:
+                self._call(seq, lambda: self._eval_others(state_in))
+        else:
+            # CPU: one serial pass, each spring evaluated once (see step_semi_implicit_serial)
+            if self._f is None:
+                self._f = wp.zeros(m.particle_count, dtype=wp.vec3, device=m.device)
+            f_acc = self._f
+            if self.others:
+                def others(fo=f_acc):
+                    for f in self.others:
+                        f.apply(m, state_in, fo)
+                self._call(seq, others)
+            self._launch(
+                seq, K.step_semi_implicit_serial, m.particle_count,
+                [m.particle_mass, m.particle_inv_mass, m.particle_radius, m.force_params,
+                 m.collider_params, self.guard.params, sp.up_offsets, sp.up_codes, sp.up_rest,
+                 sp.group_kc, state_in.particle_x, state_in.particle_v,
+                 state_in.particle_alive, state_in.time, float(dt), int(substep), f_acc],
+                [state_out.particle_x, state_out.particle_v, state_out.time])
+            return
+        self._launch(
+            seq, K.step_semi_implicit, m.particle_count,
+            [m.particle_mass, m.particle_inv_mass, m.particle_radius, m.force_params,
+             m.collider_params, self.guard.params, *sp.kernel_args(),
+             state_in.particle_x, state_in.particle_v, f_other, has_other,
+             state_in.particle_alive, state_in.time, float(dt), int(substep)],
+            [state_out.particle_x, state_out.particle_v, state_out.time])
 
 
 class SolverImplicitSprings(_SpringSolverBase):
@@ -171,36 +233,39 @@ class SolverImplicitSprings(_SpringSolverBase):
         if n == 0:
             wp.copy(state_out.time, state_in.time)
             return
-        h = float(dt)
-        has_other = self._eval_others(state_in)
-        sp = self.springs.kernel_args()
-        self.rz.zero_()
-        self.pq.zero_()
-        blk = K.REDUCE_BLOCK
-        wp.launch(K.bw_setup, dim=self._n_pad, block_dim=blk,
-                  inputs=[m.particle_mass, m.particle_inv_mass, m.force_params, *sp, n,
-                          state_in.particle_x, state_in.particle_v, state_in.particle_f,
-                          has_other, state_in.particle_alive, h],
-                  outputs=[self.dv, self.r, self.p, self.pinv, self.rz], device=m.device)
-        for k in range(self.cg_iterations):
-            wp.launch(K.bw_matvec, dim=self._n_pad, block_dim=blk,
-                      inputs=[m.particle_mass, m.particle_inv_mass, m.force_params, *sp, n,
-                              state_in.particle_x, state_in.particle_v, h, self.p, k],
-                      outputs=[self.q, self.pq], device=m.device)
-            wp.launch(K.bw_update, dim=self._n_pad, block_dim=blk,
-                      inputs=[n, self.pinv, k, self.rz, self.pq, self.p],
-                      outputs=[self.q, self.dv, self.r, self.rz], device=m.device)
-            if k + 1 < self.cg_iterations:
-                wp.launch(K.bw_direction, dim=n, inputs=[k, self.rz, self.q],
-                          outputs=[self.p], device=m.device)
-        wp.launch(K.bw_finish, dim=n,
-                  inputs=[m.particle_inv_mass, m.particle_radius, m.collider_params,
-                          self.guard.params, state_in.particle_x, state_in.particle_v, self.dv,
-                          state_in.particle_alive, state_in.time, h, int(substep)],
-                  outputs=[state_out.particle_x, state_out.particle_v, state_out.time],
-                  device=m.device)
+        self._replay(self._key(state_in, state_out, dt, substep),
+                     lambda seq: self._build_step(seq, state_in, state_out, float(dt), substep))
         state_out.forces_valid = False
         _carry(state_in, state_out)
+
+    def _build_step(self, seq, state_in, state_out, h: float, substep: int) -> None:
+        m = self.model
+        n = m.particle_count
+        has_other = 1 if self.others else 0
+        if has_other:
+            self._call(seq, lambda: self._eval_others(state_in))
+        sp = self.springs.kernel_args()
+        self._call(seq, self.rz.zero_)
+        self._call(seq, self.pq.zero_)
+        npad = self._n_pad
+        xs, vs = state_in.particle_x, state_in.particle_v
+        self._launch(seq, K.bw_setup, npad,
+                     [m.particle_mass, m.particle_inv_mass, m.force_params, *sp, n, xs, vs,
+                      state_in.particle_f, has_other, state_in.particle_alive, h],
+                     [self.dv, self.r, self.p, self.pinv, self.rz], block_dim=K.REDUCE_BLOCK)
+        for k in range(self.cg_iterations):
+            self._launch(seq, K.bw_matvec, npad,
+                         [m.particle_mass, m.particle_inv_mass, m.force_params, *sp, n, xs, vs,
+                          h, self.p, k], [self.q, self.pq], block_dim=K.REDUCE_BLOCK)
+            self._launch(seq, K.bw_update, npad, [n, self.pinv, k, self.rz, self.pq, self.p],
+                         [self.q, self.dv, self.r, self.rz], block_dim=K.REDUCE_BLOCK)
+            if k + 1 < self.cg_iterations:
+                self._launch(seq, K.bw_direction, n, [k, self.rz, self.q], [self.p])
+        self._launch(seq, K.bw_finish, n,
+                     [m.particle_inv_mass, m.particle_radius, m.collider_params,
+                      self.guard.params, xs, vs, self.dv, state_in.particle_alive,
+                      state_in.time, h, int(substep)],
+                     [state_out.particle_x, state_out.particle_v, state_out.time])
 
     def residual_history(self) -> np.ndarray:
         """r.z after each CG iteration of the last step (diagnostics; synchronizes)."""

@@ -124,11 +124,32 @@ class Springs:
         self.rest = wp.array(rest[sid[order]].astype(np.float32), dtype=wp.float32, device=d)
         gkc = pairs.astype(np.float32) if len(pairs) else np.zeros((1, 2), np.float32)
         self.group_kc = wp.array(gkc, dtype=wp.vec2, device=d)
+        # the upper half (partner index > owner), for the CPU single-pass step
+        up = other[order] > owner[order]
+        up_owner = owner[order][up]
+        up_counts = np.bincount(up_owner, minlength=n) if up_owner.size else np.zeros(n, np.int64)
+        up_offsets = np.zeros(n + 1, np.int64)
+        np.cumsum(up_counts, out=up_offsets[1:])
+        self.up_offsets = wp.array(up_offsets.astype(np.int32), dtype=wp.int32, device=d)
+        self.up_codes = wp.array(codes[up].astype(np.int32), dtype=wp.int32, device=d)
+        self.up_rest = wp.array(rest[sid[order]][up].astype(np.float32), dtype=wp.float32,
+                                device=d)
+        self.ends = wp.array(self.spring_indices, dtype=wp.vec2i, device=d)
+        self.spring_rest = wp.array(self.rest_length, dtype=wp.float32, device=d)
+        self.spring_group = wp.array(group.astype(np.int32), dtype=wp.int32, device=d)
         self._inv_mass = model.particle_inv_mass.numpy().astype(np.float64)
         self._energy = wp.zeros(1, dtype=wp.float64, device=d)
 
     def apply(self, model, state, forces: wp.array) -> None:
+        """Accumulate the spring forces: per spring with atomics on the CPU (serial, so
+        deterministic), per particle by gather on CUDA (no atomics)."""
         if self._count == 0:
+            return
+        if not model.device.is_cuda:
+            wp.launch(K.scatter_springs, dim=self._count,
+                      inputs=[self.ends, self.spring_rest, self.spring_group, self.group_kc,
+                              state.particle_x, state.particle_v],
+                      outputs=[forces], device=model.device)
             return
         wp.launch(K.accumulate_springs, dim=model.particle_count,
                   inputs=[self.offsets, self.codes, self.rest, self.group_kc,
