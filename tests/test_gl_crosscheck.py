@@ -145,3 +145,67 @@ def test_derived_normals_agree(gl_ctx):
                                           material="m", with_normals=False,
                                           world=translate(0, 0.5, 0))]
     check(fr, gl_ctx)
+
+
+def _dilate(m):
+    p = np.pad(m, 1)
+    out = np.zeros_like(m)
+    for dy in range(3):
+        for dx in range(3):
+            out |= p[dy:dy + m.shape[0], dx:dx + m.shape[1]]
+    return out
+
+
+def test_lines_differ_by_rasterization_rule_only(gl_ctx):
+    """Difference by design: the rasterizer steps lines by Bresenham (endpoints included),
+    GL by its diamond-exit rule, so single pixels move. Every line pixel of one renderer is
+    within one pixel of a line pixel of the other, colors agree where both drew, and a mesh
+    in front hides the same lines in both (depth test)."""
+    from render.frame import LineSetDrawable
+
+    rng = np.random.default_rng(0)
+    n = 30
+    pts = rng.uniform(-1.5, 1.5, (2 * n, 3)).astype(np.float32)
+    pts[:, 2] = rng.uniform(-1.0, 0.0, 2 * n)  # behind the occluder at z = 0.5
+    ls = LineSetDrawable("l", wp.array(pts, dtype=wp.vec3),
+                         wp.array(np.arange(2 * n, dtype=np.int32)), color=(0.9, 0.6, 0.2))
+    occluder = Material("occ", kd=(0, 0, 1), shading=Shading.UNLIT, emission=(0, 0, 0))
+    quad = np.array([[1, 0, 0, -1.0], [0, 0, -1, 0], [0, 1, 0, 0.5], [0, 0, 0, 1]], np.float32)
+    wall = primitives.mesh_drawable("wall", primitives.plane(2.0), material="occ", world=quad)
+    fr = Frame(0, 0.0, Camera(eye=(0, 0, 5), target=(0, 0, 0)), [], {"occ": occluder},
+               meshes=[wall], lines=[ls], background=(0, 0, 0))
+    a = Rasterizer(96, 64).render(fr)
+    b = GLRenderer(96, 64, ctx=gl_ctx).render(fr)
+    line_rgb = np.floor(np.clip(1.055 * np.array(ls.color) ** (1 / 2.4) - 0.055, 0, 1) * 255 + 0.5)
+    ma = (np.abs(a[..., :3].astype(int) - line_rgb).max(-1) <= 1)
+    mb = (np.abs(b[..., :3].astype(int) - line_rgb).max(-1) <= 1)
+    assert ma.sum() > 100 and mb.sum() > 100
+    assert (ma & _dilate(mb)).sum() == ma.sum()
+    assert (mb & _dilate(ma)).sum() == mb.sum()
+    blue_a, blue_b = a[..., 2] > 200, b[..., 2] > 200  # the occluder (left half)
+    assert blue_a.sum() > 500 and np.array_equal(blue_a, blue_b)
+    assert not (ma & blue_a).any() and not (mb & blue_b).any()
+
+
+@pytest.mark.parametrize("near,agrees", [(0.05, False), (5.0, True)])
+def test_forest_differs_by_depth_ties_only(gl_ctx, near, agrees):
+    """Difference by design (z-fighting): the shipped forest's branch segments overlap by
+    less than the depth resolution at 30 m with near = 0.05 m (both buffers resolve 2^-24
+    in window depth, ~2 mm there), and the two renderers round window depth differently, so
+    they pick different winners on ~3 % of pixels. With near = 5 m (100x finer depth in
+    metres) the same frame meets the agreement criterion."""
+    import dataclasses
+
+    import render
+
+    shot = render.load("forest", device="cpu", frames=0)
+    fr = shot.frame()
+    fr.camera = dataclasses.replace(fr.camera, near=near)
+    a = Rasterizer(160, 90, samples=2).render(fr)
+    b = GLRenderer(160, 90, samples=2, ctx=gl_ctx).render(fr)
+    psnr, within = agreement(a, b)
+    ok = psnr >= 35.0 and within >= 0.99
+    assert ok == agrees, (near, psnr, within)
+    cov_a = (a[..., :3] != a[0, 0, :3]).any(-1)
+    cov_b = (b[..., :3] != b[0, 0, :3]).any(-1)
+    assert np.mean(cov_a != cov_b) < 0.002  # same coverage: only the visible surface differs

@@ -274,7 +274,7 @@ in vec3 in_position;
 in vec3 in_color;
 uniform mat4 model;
 uniform mat4 vp;
-out vec3 v_color;
+noperspective out vec3 v_color;  // the software line stage interpolates in screen space
 void main() {
     v_color = in_color;
     gl_Position = vp * model * vec4(in_position, 1.0);
@@ -282,7 +282,7 @@ void main() {
 """
 
 LINES_FS = HEADER + """
-in vec3 v_color;
+noperspective in vec3 v_color;
 out vec4 f_color;
 void main() { f_color = vec4(v_color, 1.0); }
 """
