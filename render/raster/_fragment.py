@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import warp as wp
 
+from ._blend import blend_rgba
 from ._shading import Lights, SurfaceMaterial, shade
 
 SHADE_FLAT = wp.constant(0)
@@ -41,41 +42,7 @@ def shade_fragment(
 
 
 @wp.func
-def blend_factor(f: int, src: wp.vec4, dst: wp.vec4):
-    if f == 0:
-        return wp.vec4(0.0)
-    if f == 1:
-        return wp.vec4(1.0)
-    if f == 2:
-        return src
-    if f == 3:
-        return wp.vec4(1.0) - src
-    if f == 4:
-        return dst
-    if f == 5:
-        return wp.vec4(1.0) - dst
-    if f == 6:
-        return wp.vec4(src[3])
-    if f == 7:
-        return wp.vec4(1.0 - src[3])
-    if f == 8:
-        return wp.vec4(dst[3])
-    return wp.vec4(1.0 - dst[3])
-
-
-@wp.func
 def blend(src: wp.vec4, dst: wp.vec4, m: SurfaceMaterial):
-    """The blending equation C = Fs * src (op) Fd * dst of the material (BlendEquation)."""
-    s = wp.cw_mul(blend_factor(m.src_factor, src, dst), src)
-    d = wp.cw_mul(blend_factor(m.dst_factor, src, dst), dst)
-    if m.equation == 1:
-        return s - d
-    if m.equation == 2:
-        return d - s
-    if m.equation == 3:
-        return wp.vec4(wp.min(src[0], dst[0]), wp.min(src[1], dst[1]),
-                       wp.min(src[2], dst[2]), wp.min(src[3], dst[3]))
-    if m.equation == 4:
-        return wp.vec4(wp.max(src[0], dst[0]), wp.max(src[1], dst[1]),
-                       wp.max(src[2], dst[2]), wp.max(src[3], dst[3]))
-    return s + d
+    """The blending equation C = Fs * src (op) Fd * dst of the material, RGB and alpha
+    factors/equations separately, constant color (the arithmetic is in ``_blend.py``)."""
+    return blend_rgba(src, dst, m)

@@ -18,6 +18,7 @@ import warp as wp
 
 from ._fragment import SHADE_FLAT, SHADE_GOURAUD, blend, shade_fragment
 from ._shading import Lights, SurfaceMaterial, shade
+from ._texture import Textures, neighbour_bary, shade_textured
 
 TILE = wp.constant(16)  # tile edge [samples]; a 16 x 16 tile is 8 warps of one tile list
 SUBPIXEL = wp.constant(256)  # 8 bits of sub-pixel precision, as GPUs snap vertices
@@ -581,6 +582,12 @@ class Surface:
     base: wp.array[wp.vec3]
     lit: wp.array[wp.vec3]
     uv: wp.array[wp.vec2]
+    # mapping inputs (render/raster/_texture.py): model-space position and normal, world
+    # tangent (zero when the mesh has none), and the frame's packed textures
+    mpos: wp.array[wp.vec3]
+    mnrm: wp.array[wp.vec3]
+    wtan: wp.array[wp.vec3]
+    tex: Textures
 
 
 @wp.func
@@ -618,7 +625,13 @@ def fragment_color(
     v = wp.normalize(eye - p)
     if ortho != 0:
         v = -view_dir
-    return shade_fragment(lights, m, p, n, v, uv, base, lit), m
+    bx = wp.vec3(-1.0e30)  # barycentrics one sample right / below (texture derivatives)
+    by = wp.vec3(-1.0e30)
+    if m.textured != 0:
+        bx, by = neighbour_bary(iw, s.sx[t], s.sy[t], e0, e1, e2, fl & FLAG_SWAP,
+                                s.bary[3 * t], s.bary[3 * t + 1], s.bary[3 * t + 2])
+    return shade_textured(lights, m, s.tex, p, n, v, tri, b, bx, by, s.wpos, s.uv, s.mpos,
+                          s.mnrm, s.wtan, base, lit), m
 
 
 @wp.kernel

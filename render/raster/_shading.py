@@ -50,6 +50,26 @@ class SurfaceMaterial:
     dst_factor: int  # BlendFactor of the destination (framebuffer) color
     equation: int  # BlendEquation
     depth_write: int  # blended fragments write depth only when 1
+    # blend state beyond (src, dst, equation): separate alpha factors, constant color
+    # (render/raster/_blend.py fills these)
+    src_alpha_factor: int
+    dst_alpha_factor: int
+    equation_alpha: int
+    blend_color: wp.vec4
+    # mapping (render/raster/_texture.py fills these): texture ids into the frame's
+    # Textures (-1 = none), reflectivity, bump scale, uv generation and transform
+    textured: int
+    tex_diffuse: int
+    tex_height: int
+    tex_normal: int
+    tex_env: int  # +X face of a cube map; faces are 6 consecutive ids
+    reflectivity: float
+    bump_scale: float
+    mapping: int  # 0 mesh uvs, 1 planar, 2 cylindrical, 3 spherical, 4 box
+    mapping_center: wp.vec3
+    mapping_scale: float
+    uv_transform: wp.vec4  # (scale u, scale v, offset u, offset v)
+    premultiplied: int  # 1 = the fragment leaves as (alpha rgb, alpha)
 
 
 @wp.func
@@ -142,6 +162,11 @@ class BlendFactor(enum.IntEnum):
     ONE_MINUS_SRC_ALPHA = 7
     DST_ALPHA = 8
     ONE_MINUS_DST_ALPHA = 9
+    CONSTANT_COLOR = 10
+    ONE_MINUS_CONSTANT_COLOR = 11
+    CONSTANT_ALPHA = 12
+    ONE_MINUS_CONSTANT_ALPHA = 13
+    SRC_ALPHA_SATURATE = 14
 
 
 class BlendEquation(enum.IntEnum):
@@ -172,13 +197,10 @@ def make_material(m: Material) -> SurfaceMaterial:
     s.shading = int(m.shading)
     s.cull = 1 if m.cull_backfaces else 0
     s.blended = 0 if m.blend is None else 1
-    src, dst = m.blend if m.blend is not None else ("ONE", "ZERO")
-    s.src_factor = _blend_factor(src, "source")
-    s.dst_factor = _blend_factor(dst, "destination")
-    try:
-        s.equation = int(BlendEquation[str(m.blend_equation).upper()])
-    except KeyError:
-        raise ValueError(f"material {m.name!r}: unknown blend_equation {m.blend_equation!r}; "
-                         f"expected one of {[e.name.lower() for e in BlendEquation]}") from None
+    from ._blend import material_blend_fields
+    from ._texture import material_texture_fields
+
+    material_blend_fields(s, m)  # factors (RGB and alpha), equations, constant color
+    material_texture_fields(s, m)  # mapping parameters; texture ids come from TextureBinder
     s.depth_write = 1 if m.params.get("depth_write", m.blend is None) else 0
     return s

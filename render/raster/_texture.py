@@ -505,7 +505,7 @@ def pack_textures(images: list, device) -> Textures:
         ws.append(wrap_code(tex.wrap_s))
         wt.append(wrap_code(tex.wrap_t))
         filt.append(filter_code(tex.filter))
-        border.append(np.asarray(tex.border, np.float32))
+        border.append(np.asarray(tex.border_stored(), np.float32))
         for lev in levels:
             h, w = lev.shape[:2]
             loff.append(n_texels)

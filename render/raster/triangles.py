@@ -14,7 +14,9 @@ import numpy as np
 import warp as wp
 
 from . import _pipeline as K
+from ._blend import blend_sort_keys
 from ._shading import SurfaceMaterial, make_material
+from ._texture import TextureBinder, vertex_extras
 
 __all__ = ["DepthFunc", "HiddenSurface", "TrianglePipeline"]
 
@@ -108,6 +110,10 @@ class TrianglePipeline:
             if m.material not in names:
                 names.append(m.material)
                 mats.append(make_material(frame.material(m.material)))
+        if getattr(self, "_binder", None) is None:
+            self._binder = TextureBinder(dev)
+        # texture ids into the frame's packed textures (uploaded once while unchanged)
+        self._textures = self._binder.bind([frame.material(n) for n in names], mats)
         self.materials = wp.array(mats, dtype=SurfaceMaterial, device=dev)
         self._any_blended = any(s.blended for s in mats)
         inst = [1 if m.instances is None else int(m.instances.shape[0]) for m in meshes]
@@ -120,6 +126,8 @@ class TrianglePipeline:
         wpos, wnrm = P.get("wpos", nv, wp.vec3), P.get("wnrm", nv, wp.vec3)
         base, lit = P.get("base", nv, wp.vec3), P.get("lit", nv, wp.vec3)
         uv = P.get("uv", nv, wp.vec2)
+        mpos, mnrm = P.get("mpos", nv, wp.vec3), P.get("mnrm", nv, wp.vec3)
+        wtan = P.get("wtan", nv, wp.vec3)
         tris, tmat = P.get("tris", nt, wp.vec3i), P.get("tmat", nt, wp.int32)
         vp = wp.mat44(*(proj @ view).astype(np.float32).ravel())
         cam = frame.camera
@@ -148,6 +156,12 @@ class TrianglePipeline:
                 m.uvs if m.uvs is not None else dummy2, 0 if m.uvs is None else 1,
                 v, model, nmat, mats[mat_id], vp, eye, ortho, view_dir, lights, voff,
             ], outputs=[clip, wpos, wnrm, base, lit, uv], device=dev)
+            if mats[mat_id].textured:  # mapping inputs, read only by textured materials
+                wp.launch(vertex_extras, dim=v * k, inputs=[
+                    m.points, self._mesh_normals(m),
+                    m.tangents if m.tangents is not None else dummy3,
+                    0 if m.tangents is None else 1, v, model, voff,
+                ], outputs=[mpos, mnrm, wtan], device=dev)
             wp.launch(K.assemble_triangles, dim=t * k,
                       inputs=[m.indices, t, v, voff, toff, mat_id], outputs=[tris, tmat],
                       device=dev)
@@ -156,6 +170,7 @@ class TrianglePipeline:
         self._clip_and_setup(nt, tris, clip, tmat)
         self._bin(painter)
         self._rasterize(fb, depth_func, painter)
+        self._mapping_inputs = (mpos, mnrm, wtan)
         self._surface = self._make_surface(tris, tmat, wpos, wnrm, base, lit, uv)
         self._shade(fb)
         self._blend_ready = True
@@ -193,6 +208,12 @@ class TrianglePipeline:
             keys = P.get("depth_keys", 2 * nc, wp.float32)
             wp.launch(K.depth_sort_keys, dim=nc, inputs=[self.sz], outputs=[keys, order],
                       device=dev)
+            wp.utils.radix_sort_pairs(keys, order, nc)
+        elif self._any_blended:  # blended triangles after the opaque ones, back to front
+            keys = P.get("depth_keys", 2 * nc, wp.float32)
+            wp.launch(blend_sort_keys, dim=nc, inputs=[self.sz, self.flags,
+                                                       int(K.FLAG_BLENDED)],
+                      outputs=[keys, order], device=dev)
             wp.utils.radix_sort_pairs(keys, order, nc)
         else:
             if getattr(self, "_iota_n", 0) < nc:
@@ -239,6 +260,8 @@ class TrianglePipeline:
             self.flags
         s.bary, s.src, s.tris, s.tri_material = self.cbary, self.csrc, tris, tmat
         s.wpos, s.wnrm, s.base, s.lit, s.uv = wpos, wnrm, base, lit, uv
+        s.mpos, s.mnrm, s.wtan = self._mapping_inputs
+        s.tex = self._textures
         return s
 
     def _shade(self, fb) -> None:

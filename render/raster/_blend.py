@@ -1,0 +1,322 @@
+"""The blend stage's arithmetic: OpenGL blend factors and equations, separate for RGB and
+alpha, with a constant blend color; back-to-front keys for blended triangles; additive
+particles.
+
+The blending equation of the lecture notes, per component: c' = b * s (op) c * d, with
+b the source (fragment) color, c the destination (framebuffer) color and s, d the factors
+(glBlendFuncSeparate / glBlendEquationSeparate). MIN and MAX ignore the factors, as in GL.
+
+Premultiplied alpha: a material with ``premultiplied = true`` emits (alpha rgb, alpha)
+and is composited with (ONE, ONE_MINUS_SRC_ALPHA) for color and alpha alike, which is the
+Porter-Duff "over" for both color and coverage. Straight-alpha "over" is (SRC_ALPHA,
+ONE_MINUS_SRC_ALPHA) for RGB and (ONE, ONE_MINUS_SRC_ALPHA) for alpha (the scene presets
+``alpha`` and ``premultiplied`` set these); using SRC_ALPHA for alpha too would leave
+a_s^2 + (1 - a_s) a_d in the framebuffer.
+
+Additive particles: ``splat_points_additive`` accumulates each sphere impostor's
+contribution into 64-bit fixed point with integer atomics, so the sum is the same bits on
+every device whatever the thread order (float atomics would not be).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from ._shading import BlendEquation, BlendFactor, Lights, SurfaceMaterial, shade
+from .points import pixel_ray, ray_sphere
+
+F_ZERO = wp.constant(int(BlendFactor.ZERO))
+F_ONE = wp.constant(int(BlendFactor.ONE))
+F_SRC_COLOR = wp.constant(int(BlendFactor.SRC_COLOR))
+F_ONE_MINUS_SRC_COLOR = wp.constant(int(BlendFactor.ONE_MINUS_SRC_COLOR))
+F_DST_COLOR = wp.constant(int(BlendFactor.DST_COLOR))
+F_ONE_MINUS_DST_COLOR = wp.constant(int(BlendFactor.ONE_MINUS_DST_COLOR))
+F_SRC_ALPHA = wp.constant(int(BlendFactor.SRC_ALPHA))
+F_ONE_MINUS_SRC_ALPHA = wp.constant(int(BlendFactor.ONE_MINUS_SRC_ALPHA))
+F_DST_ALPHA = wp.constant(int(BlendFactor.DST_ALPHA))
+F_ONE_MINUS_DST_ALPHA = wp.constant(int(BlendFactor.ONE_MINUS_DST_ALPHA))
+F_CONSTANT_COLOR = wp.constant(int(BlendFactor.CONSTANT_COLOR))
+F_ONE_MINUS_CONSTANT_COLOR = wp.constant(int(BlendFactor.ONE_MINUS_CONSTANT_COLOR))
+F_CONSTANT_ALPHA = wp.constant(int(BlendFactor.CONSTANT_ALPHA))
+F_ONE_MINUS_CONSTANT_ALPHA = wp.constant(int(BlendFactor.ONE_MINUS_CONSTANT_ALPHA))
+F_SRC_ALPHA_SATURATE = wp.constant(int(BlendFactor.SRC_ALPHA_SATURATE))
+
+EQ_ADD = wp.constant(int(BlendEquation.ADD))
+EQ_SUBTRACT = wp.constant(int(BlendEquation.SUBTRACT))
+EQ_REVERSE_SUBTRACT = wp.constant(int(BlendEquation.REVERSE_SUBTRACT))
+EQ_MIN = wp.constant(int(BlendEquation.MIN))
+EQ_MAX = wp.constant(int(BlendEquation.MAX))
+
+
+@wp.func
+def blend_factor(f: int, src: wp.vec4, dst: wp.vec4, const: wp.vec4):
+    """The four components of factor ``f`` (BlendFactor) for source, destination, constant."""
+    one = wp.vec4(1.0)
+    if f == F_ZERO:
+        return wp.vec4(0.0)
+    if f == F_ONE:
+        return one
+    if f == F_SRC_COLOR:
+        return src
+    if f == F_ONE_MINUS_SRC_COLOR:
+        return one - src
+    if f == F_DST_COLOR:
+        return dst
+    if f == F_ONE_MINUS_DST_COLOR:
+        return one - dst
+    if f == F_SRC_ALPHA:
+        return wp.vec4(src[3])
+    if f == F_ONE_MINUS_SRC_ALPHA:
+        return wp.vec4(1.0 - src[3])
+    if f == F_DST_ALPHA:
+        return wp.vec4(dst[3])
+    if f == F_ONE_MINUS_DST_ALPHA:
+        return wp.vec4(1.0 - dst[3])
+    if f == F_CONSTANT_COLOR:
+        return const
+    if f == F_ONE_MINUS_CONSTANT_COLOR:
+        return one - const
+    if f == F_CONSTANT_ALPHA:
+        return wp.vec4(const[3])
+    if f == F_ONE_MINUS_CONSTANT_ALPHA:
+        return wp.vec4(1.0 - const[3])
+    # SRC_ALPHA_SATURATE: (i, i, i, 1) with i = min(a_s, 1 - a_d)
+    i = wp.min(src[3], 1.0 - dst[3])
+    return wp.vec4(i, i, i, 1.0)
+
+
+@wp.func
+def blend_op(eq: int, b: float, s: float, c: float, d: float):
+    """One component of the blending equation: b s (op) c d (min / max ignore factors)."""
+    if eq == EQ_SUBTRACT:
+        return b * s - c * d
+    if eq == EQ_REVERSE_SUBTRACT:
+        return c * d - b * s
+    if eq == EQ_MIN:
+        return wp.min(b, c)
+    if eq == EQ_MAX:
+        return wp.max(b, c)
+    return b * s + c * d
+
+
+@wp.func
+def blend_rgba(src: wp.vec4, dst: wp.vec4, m: SurfaceMaterial):
+    """c' = b s (op) c d per component: RGB by (src_factor, dst_factor, equation), alpha by
+    (src_alpha_factor, dst_alpha_factor, equation_alpha)."""
+    k = m.blend_color
+    s = blend_factor(m.src_factor, src, dst, k)
+    d = blend_factor(m.dst_factor, src, dst, k)
+    sa = blend_factor(m.src_alpha_factor, src, dst, k)
+    da = blend_factor(m.dst_alpha_factor, src, dst, k)
+    return wp.vec4(
+        blend_op(m.equation, src[0], s[0], dst[0], d[0]),
+        blend_op(m.equation, src[1], s[1], dst[1], d[1]),
+        blend_op(m.equation, src[2], s[2], dst[2], d[2]),
+        blend_op(m.equation_alpha, src[3], sa[3], dst[3], da[3]),
+    )
+
+
+# -- host: material blend state -----------------------------------------------------------------
+def parse_factor(name, what: str) -> int:
+    try:
+        return int(BlendFactor[str(name).upper().removeprefix("GL_")])
+    except KeyError:
+        raise ValueError(f"unknown {what} blend factor {name!r}; expected one of "
+                         f"{[f.name for f in BlendFactor]}") from None
+
+
+def parse_equation(name, what: str = "blend_equation") -> int:
+    try:
+        return int(BlendEquation[str(name).upper().removeprefix("FUNC_")])
+    except KeyError:
+        raise ValueError(f"{what} {name!r}: expected one of "
+                         f"{[e.name.lower() for e in BlendEquation]}") from None
+
+
+def material_blend_fields(s: SurfaceMaterial, m) -> None:
+    """Fill the blend fields of a material's device struct from ``Material.blend``,
+    ``blend_equation`` and the params ``blend_alpha`` (src, dst alpha factors; default: the
+    RGB pair, as glBlendFunc), ``blend_equation_alpha`` and ``blend_color`` (RGBA)."""
+    name = getattr(m, "name", "?")
+    try:
+        src, dst = m.blend if m.blend is not None else ("ONE", "ZERO")
+        s.src_factor = parse_factor(src, "source")
+        s.dst_factor = parse_factor(dst, "destination")
+        sa, da = m.params.get("blend_alpha", (src, dst))
+        s.src_alpha_factor = parse_factor(sa, "source alpha")
+        s.dst_alpha_factor = parse_factor(da, "destination alpha")
+        s.equation = parse_equation(m.blend_equation)
+        s.equation_alpha = parse_equation(m.params.get("blend_equation_alpha", m.blend_equation),
+                                          "blend_equation_alpha")
+    except ValueError as exc:
+        raise ValueError(f"material {name!r}: {exc}") from None
+    k = tuple(float(c) for c in m.params.get("blend_color", (0.0, 0.0, 0.0, 0.0)))
+    if len(k) != 4:
+        raise ValueError(f"material {name!r}: blend_color needs 4 components (RGBA), got {k}")
+    s.blend_color = wp.vec4(*k)
+
+
+# -- blended triangles back to front ---------------------------------------------------------
+@wp.kernel
+def blend_sort_keys(
+    sz: wp.array[wp.vec3],
+    flags: wp.array[wp.int32],
+    blended_flag: int,
+    # Out:
+    keys_out: wp.array[float],
+    order_out: wp.array[wp.int32],
+):
+    """Sort keys that keep opaque triangles first in their draw order (a stable sort of
+    equal keys) and put blended ones after them, farthest first (minus the mean depth)."""
+    t = wp.tid()
+    k = float(-2.0)
+    if (flags[t] & blended_flag) != 0:
+        z = sz[t]
+        k = -(z[0] + z[1] + z[2]) / 3.0
+    keys_out[t] = k
+    order_out[t] = t
+
+
+# -- additive particles ----------------------------------------------------------------------
+FIXED_SCALE = wp.constant(16777216.0)  # 2^24 per unit of linear color, int64 accumulators
+
+
+@wp.kernel
+def splat_points_additive(
+    # Points:
+    positions: wp.array[wp.vec3],
+    radii: wp.array[float],
+    colors: wp.array[wp.vec3],
+    opacity: wp.array[float],
+    use_opacity: int,
+    alive: wp.array[wp.int32],
+    use_alive: int,
+    start: int,
+    # Camera and look:
+    vp: wp.mat44,
+    inv_vp: wp.mat44,
+    radius_scale: float,
+    ortho: int,
+    eye: wp.vec3,
+    view_dir: wp.vec3,
+    lights: Lights,
+    material: SurfaceMaterial,
+    width: int,
+    height: int,
+    max_radius_px: float,
+    # Buffers:
+    depth: wp.array2d[float],
+    acc: wp.array3d[wp.int64],
+):
+    """Each particle adds Fs * (its shaded impostor color) to the pixels it covers in front
+    of the depth buffer (no depth write), Fs = its opacity for SRC_ALPHA, else ONE /
+    constant; the sum is taken in fixed point so it does not depend on thread order."""
+    i = wp.tid()
+    pid = start + i
+    if use_alive != 0:
+        if alive[pid] == 0:
+            return
+    c = positions[pid]
+    r = radii[pid]
+    clip = vp * wp.vec4(c[0], c[1], c[2], 1.0)
+    w = clip[3]
+    if w <= 0.0:
+        return
+    a = material.alpha
+    if use_opacity != 0:
+        a = a * opacity[pid]
+    fs = wp.vec4(1.0)
+    if material.src_factor == F_SRC_ALPHA:
+        fs = wp.vec4(a)
+    elif material.src_factor == F_CONSTANT_COLOR:
+        fs = material.blend_color
+    elif material.src_factor == F_CONSTANT_ALPHA:
+        fs = wp.vec4(material.blend_color[3])
+    elif material.src_factor == F_ZERO:
+        return
+    cx = (clip[0] / w * 0.5 + 0.5) * float(width)
+    cy = (0.5 - clip[1] / w * 0.5) * float(height)
+    rpx = r * radius_scale
+    if ortho == 0:
+        rpx = rpx / w
+    rpx = wp.min(rpx * 1.25 + 1.0, max_radius_px)
+    x0 = wp.max(int(wp.floor(cx - rpx)), 0)
+    x1 = wp.min(int(wp.ceil(cx + rpx)), width - 1)
+    y0 = wp.max(int(wp.floor(cy - rpx)), 0)
+    y1 = wp.min(int(wp.ceil(cy + rpx)), height - 1)
+    for y in range(y0, y1 + 1):
+        for x in range(x0, x1 + 1):
+            o, d = pixel_ray(float(x) + 0.5, float(y) + 0.5, float(width), float(height),
+                              inv_vp)
+            t = ray_sphere(o, d, c, r)
+            if t >= 0.0:
+                p = o + d * t
+                pc = vp * wp.vec4(p[0], p[1], p[2], 1.0)
+                z = 0.5 * pc[2] / pc[3] + 0.5
+                if z >= 0.0 and z < depth[y, x]:
+                    n = wp.normalize(p - c)
+                    v = wp.normalize(eye - p)
+                    if ortho != 0:
+                        v = -view_dir
+                    rgb = shade(lights, p, n, v, colors[pid], material)
+                    for k in range(3):
+                        q = wp.clamp(rgb[k] * fs[k], 0.0, 64.0)
+                        wp.atomic_add(acc, y, x, k, wp.int64(q * FIXED_SCALE + 0.5))
+
+
+@wp.kernel
+def resolve_additive(acc: wp.array3d[wp.int64], color: wp.array2d[wp.vec4]):
+    """dst + sum: the accumulated fixed-point particle light added to the framebuffer."""
+    y, x = wp.tid()
+    c = color[y, x]
+    s = 1.0 / FIXED_SCALE
+    color[y, x] = wp.vec4(c[0] + float(acc[y, x, 0]) * s, c[1] + float(acc[y, x, 1]) * s,
+                          c[2] + float(acc[y, x, 2]) * s, c[3])
+
+
+def is_additive(s: SurfaceMaterial) -> bool:
+    """Blended point sets must be order-independent: dst factor ONE, equation add."""
+    return bool(s.blended) and s.dst_factor == int(BlendFactor.ONE) and \
+        s.equation == int(BlendEquation.ADD)
+
+
+class AdditivePoints:
+    """Draws blended point sets (emissive sparks) additively after every other surface."""
+
+    def __init__(self):
+        self.acc = None
+
+    def draw(self, fb, pts, material: SurfaceMaterial, *, view, proj, eye, ortho: bool,
+             lights: Lights, name: str = "particles") -> None:
+        if not is_additive(material):
+            raise ValueError(f"material {name!r} on point set {pts.name!r}: point sets blend "
+                             "additively only (destination factor ONE, equation add), e.g. "
+                             "blend = ['SRC_ALPHA', 'ONE']")
+        if material.src_factor not in (int(BlendFactor.ONE), int(BlendFactor.SRC_ALPHA),
+                                        int(BlendFactor.CONSTANT_COLOR),
+                                        int(BlendFactor.CONSTANT_ALPHA), int(BlendFactor.ZERO)):
+            raise ValueError(f"material {name!r}: additive points take a source factor of ONE, "
+                             "SRC_ALPHA, CONSTANT_COLOR, CONSTANT_ALPHA or ZERO")
+        count = pts.size
+        if count <= 0:
+            return
+        w, h, dev = fb.sample_width, fb.sample_height, fb.device
+        if self.acc is None or self.acc.shape != (h, w, 3) or self.acc.device != dev:
+            self.acc = wp.zeros((h, w, 3), dtype=wp.int64, device=dev)
+        self.acc.zero_()
+        vp = (proj @ view).astype(np.float32)
+        inv_vp = np.linalg.inv(proj @ view).astype(np.float32)
+        dummy_f = wp.zeros(1, dtype=wp.float32, device=dev)
+        dummy_i = wp.zeros(1, dtype=wp.int32, device=dev)
+        view_dir = -np.asarray(view[2, :3], np.float32)
+        wp.launch(splat_points_additive, dim=count, inputs=[
+            pts.positions, pts.radii, pts.colors,
+            pts.opacity if pts.opacity is not None else dummy_f, 0 if pts.opacity is None else 1,
+            pts.alive if pts.alive is not None else dummy_i, 0 if pts.alive is None else 1,
+            int(pts.start), wp.mat44(vp), wp.mat44(inv_vp), float(proj[1, 1] * 0.5 * h),
+            1 if ortho else 0, wp.vec3(*np.asarray(eye, np.float32)), wp.vec3(*view_dir),
+            lights, material, w, h, float(max(w, h)), fb.depth,
+        ], outputs=[self.acc], device=dev)
+        wp.launch(resolve_additive, dim=(h, w), inputs=[self.acc], outputs=[fb.color],
+                  device=dev)
