@@ -64,7 +64,7 @@ def _(obj: PathVisual, model, state, ctx) -> list:
     lines = ctx.cache.get(key)
     if lines is None:
         s = np.linspace(0.0, obj.path.length, 257 if obj.path.closed else 256)
-        pts = obj.path.position(s).astype(np.float32) + np.array([0, 0.01, 0], np.float32)
+        pts = obj.path.position(s).astype(np.float32) + np.array([0, 0.03, 0], np.float32)
         idx = np.stack([np.arange(len(pts) - 1), np.arange(1, len(pts))], 1).ravel()
         lines = LineSetDrawable(obj.name, wp.array(pts, dtype=wp.vec3, device=model.device),
                                 wp.array(idx.astype(np.int32), dtype=wp.int32, device=model.device),
