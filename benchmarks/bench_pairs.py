@@ -84,6 +84,12 @@ def bench_all_pairs(b: Bench) -> None:
             wp.launch(peer.integrate_bodies_tiled, dim=n, inputs=[pos0, vel, pos1, n],
                       block_dim=int(peer.TILE_SIZE), device=dev)
 
+        t_np = None
+        if n <= 4096:
+            x = state.particle_x.numpy().astype(np.float64)
+            m = np.ones(n)
+            t_np = b.time_host(lambda: numpy_all_pairs(x, m, SOFTENING), repeat=3)
+            _row(b, "numpy all-pairs (float64)", n, t_np, peaks, device="host")
         t_peer = b.time(run_peer)
         _row(b, "warp example_tile_nbody (peer)", n, t_peer, peaks)
         big = cuda and n > (1 << 18)
@@ -91,13 +97,9 @@ def bench_all_pairs(b: Bench) -> None:
             if meth == "all_pairs" and big:
                 continue  # the straightforward kernel beyond 2^18 only costs time
             t = b.time(lambda f=f: f.apply(model, state, out), repeat=3 if big else None)
+            extra = {} if t_np is None else {"x_numpy": t_np.median / t.median}
             _row(b, f"gravity {meth}{' fast_math' if fm else ''}", n, t, peaks,
-                 baseline="warp example", baseline_timing=t_peer)
-        if n <= 4096:
-            x = state.particle_x.numpy().astype(np.float64)
-            m = np.ones(n)
-            t_np = b.time_host(lambda: numpy_all_pairs(x, m, SOFTENING), repeat=3)
-            _row(b, "numpy all-pairs (float64)", n, t_np, peaks, device="host")
+                 baseline="warp example", baseline_timing=t_peer, **extra)
 
 
 @benchmark("pairs")
@@ -145,3 +147,29 @@ def bench_tree(b: Bench) -> None:
               unit="M bodies/s", baseline="tiled all-pairs", baseline_timing=t_tiled,
               interactions=count, interactions_per_body=count / n,
               rms_rel_err=float(np.sqrt((err**2).mean())))
+
+
+@benchmark("pairs")
+def bench_cutoff_grid(b: Bench) -> None:
+    """Lennard-Jones (r_c = 2.5 sigma) through the hash grid vs the tiled all-pairs kernel of
+    the same law (grid build included in the grid row)."""
+    dev = b.device
+    sides = b.sizes([16, 32, 64] if dev.is_cuda else [8, 16], smoke=[6])
+    for side in sides:
+        rng = np.random.default_rng(0)
+        g = np.stack(np.meshgrid(*[np.arange(side)] * 3, indexing="ij"), -1).reshape(-1, 3)
+        x = (g * 1.12 + rng.uniform(-0.1, 0.1, g.shape)).astype(np.float32)
+        n = x.shape[0]
+        grid = sim.LennardJones(method="grid")
+        tiled = sim.LennardJones(method="tiled", fast_math=True)
+        bld = sim.ModelBuilder(gravity=(0.0, 0.0, 0.0))
+        bld.add_particles(x)
+        bld.add_force(grid)
+        bld.add_force(tiled)
+        model = bld.finalize(dev)
+        state = model.state()
+        out = wp.zeros(n, dtype=wp.vec3, device=dev)
+        t_tiled = b.time(lambda: tiled.apply(model, state, out), repeat=3)
+        t = b.time(lambda: grid.apply(model, state, out))
+        b.add("lennard-jones grid (build + query)", n=n, timing=t, work=n / 1e6,
+              unit="M atoms/s", baseline="tiled all-pairs LJ", baseline_timing=t_tiled)
