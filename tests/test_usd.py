@@ -577,3 +577,11 @@ def test_unsaved_bytes_trigger_a_save_and_graph_topology_is_fixed(tmp_path):
         w.flush()
     with pytest.raises(ValueError):
         w.close()
+
+
+def test_validate_command_line(written, capsys):
+    from render.usd.validate import main
+
+    path, _ = written
+    assert main([str(path)]) == 0
+    assert "0 errors" in capsys.readouterr().out

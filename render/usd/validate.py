@@ -58,3 +58,19 @@ def validate(stage_or_path) -> ValidationReport:
         else:
             report.warnings.append(entry)
     return report
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m render.usd.validate FILE...``: exit status 1 if any file has errors."""
+    import sys
+
+    bad = 0
+    for path in (sys.argv[1:] if argv is None else argv):
+        report = validate(path)
+        print(f"{path}: {report}")
+        bad += not report.ok
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
