@@ -11,6 +11,7 @@ same particle in the same slot on every run and device.
 import warp as wp
 
 from sim.core import _kernels as CK
+from sim.pairs.neighbors import grid_sorted_index
 
 SHAPE_POINT = 0
 SHAPE_DISK = 1
@@ -360,9 +361,11 @@ def boids_steer(
     """Reynolds' rules for one agent from the agents within ``radius`` (hash-grid query):
     separation (push away, weighted 1/d, inside ``separation_radius``), alignment (steer
     to the mean neighbour velocity), cohesion (steer to the neighbours' centroid), a
-    speed band, avoidance of the core's colliders and a soft home sphere."""
-    tid = wp.tid()
-    i = bp.start + tid
+    speed band, avoidance of the core's colliders and a soft home sphere. Launched over
+    every grid point in cell order (coherent neighbour reads); non-flock points return."""
+    i = grid_sorted_index(grid, wp.tid())
+    if i < bp.start or i >= bp.start + bp.count:
+        return
     if alive[i] == 0:
         return
     xi = x[i]

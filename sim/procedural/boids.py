@@ -112,7 +112,7 @@ class Boids:
 
     def apply(self, model, state, forces) -> None:
         self.grid.build(state.particle_x, self.cell)
-        wp.launch(K.boids_steer, dim=self.count,
+        wp.launch(K.boids_steer, dim=model.particle_count,
                   inputs=[self.grid.id, self.params, model.collider_params, model.particle_mass,
                           state.particle_x, state.particle_v, state.particle_alive],
                   outputs=[forces], device=model.device)
