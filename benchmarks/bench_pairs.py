@@ -109,18 +109,19 @@ def bench_tiled_shapes(b: Bench) -> None:
         return
     peaks = measure_peaks(b)
     for n in b.sizes([1 << 16, 1 << 18], smoke=[1 << 12]):
-        shapes = ((64, 1), (128, 1), (128, 2), (256, 1), (256, 2))
-        fs = [Gravitation(softening=SOFTENING, method="tiled", fast_math=True, tile=t, ilp=i)
-              for t, i in shapes]
+        shapes = ((64, 1, None), (128, 1, None), (128, 2, None), (256, 1, None),
+                  (256, 2, None), (128, 2, 1), (128, 1, 1))
+        fs = [Gravitation(softening=SOFTENING, method="tiled", fast_math=True, tile=t, ilp=i,
+                          split=sp) for t, i, sp in shapes]
         model = _model(n, b.device, fs)
         state = model.state()
         out = wp.zeros(n, dtype=wp.vec3, device=b.device)
         base = None
-        for (tile, ilp), f in zip(shapes, fs):
+        for (tile, ilp, _), f in zip(shapes, fs):
             t = b.time(lambda f=f: f.apply(model, state, out))
             base = base or t
-            _row(b, f"gravity tiled fast_math tile={tile} ilp={ilp}", n, t, peaks,
-                 baseline="tile=64 ilp=1", baseline_timing=base)
+            _row(b, f"gravity tiled fast_math tile={tile} ilp={ilp} split={f._split}", n, t,
+                 peaks, baseline="tile=64 ilp=1", baseline_timing=base)
 
 
 @benchmark("pairs")

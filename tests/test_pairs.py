@@ -204,14 +204,17 @@ def test_tiled_matches_oracle_and_numpy(seed, fast_math):
     alive = rng.random(n) > 0.1
     forces = [Gravitation(softening=0.05, method=meth, fast_math=fast_math, ilp=ilp)
               for meth, ilp in (("all_pairs", 2), ("tiled", 2), ("tiled", 1))]
+    # the j-range split over blocks (what CUDA uses at moderate n), deterministic reduction
+    split = [Gravitation(softening=0.05, method="tiled", fast_math=fast_math, ilp=ilp, split=sp)
+             for ilp, sp in ((2, 3), (1, 2))]
     forces.append(Gravitation(softening=0.0, method="tiled", fast_math=fast_math))
     forces.append(Gravitation(softening=0.0, method="all_pairs", fast_math=fast_math))
-    model = _model(x, masses=m, forces=forces, alive=alive)
+    model = _model(x, masses=m, forces=forces + split, alive=alive)
     ref = np_inverse_square(x, m * alive, 1.0, 0.05)
     scale = np.abs(ref).max()
     oracle = _eval(forces[0], model)
     assert np.abs(oracle - ref).max() < 1e-5 * scale
-    for f in forces[1:3]:
+    for f in forces[1:3] + split:
         assert np.abs(_eval(f, model) - oracle).max() < 1e-5 * scale
     ref0 = np_inverse_square(x, m * alive, 1.0, 0.0)
     p0 = _eval(forces[4], model)
@@ -274,6 +277,7 @@ def test_custom_law_all_methods_match_numpy():
     k, rest, rc = 5.0, 0.2, 0.45
     fs = [CustomPairForce(SPRING, (k, rest, rc), cutoff=rc, method=m)
           for m in ("all_pairs", "tiled", "grid")]
+    fs.append(CustomPairForce(SPRING, (k, rest, rc), cutoff=rc, method="tiled", split=2))
     model = _model(x, forces=fs)
     d = x[None].astype(np.float64) - x[:, None]
     r = np.linalg.norm(d, axis=-1)

@@ -94,6 +94,27 @@ def harmonic_trap_energy(
     out[i] = wp.float64(u)
 
 
+@wp.kernel
+def reduce_partials(partial: wp.array2d[wp.vec3], split: int, forces: wp.array[wp.vec3]):
+    """forces[i] += sum over chunks of partial[c, i], in chunk order (deterministic)."""
+    i = wp.tid()
+    f = wp.vec3(0.0)
+    for c in range(split):
+        f += partial[c, i]
+    forces[i] = forces[i] + f
+
+
+def auto_split(device, n: int, tile: int, ilp: int) -> int:
+    """j-chunks per i-block so that a CUDA launch has ~8 blocks per SM (1 on the CPU)."""
+    if not device.is_cuda:
+        return 1
+    sms = int(getattr(device, "sm_count", 0) or 108)
+    iblocks = max(1, -(-n // (tile * ilp)))
+    tiles = max(1, -(-n // tile))
+    want = -(-8 * sms // iblocks)
+    return int(max(1, min(want, tiles // 4 if tiles >= 4 else 1, 32)))
+
+
 _CACHE: dict[tuple, SimpleNamespace] = {}
 _NAMES: dict[str, PairLaw] = {}
 
@@ -221,6 +242,9 @@ def _make(law: PairLaw, fast_math: bool, tile: int, ilp: int, unroll: bool) -> S
                 u += wp.float64(energy(wp.vec3(bj[0], bj[1], bj[2]) - xi, bi[3], bj[3], params))
         out[i] = wp.float64(0.5) * u
 
+    # The j-range can be split over `split` blocks per i-block (partial sums written to
+    # partial[chunk, i], reduced in a fixed order by `reduce_partials`): at n ~ 65k one
+    # i-block per 2*TILE bodies gives too few blocks to fill an H100's 132 SMs.
     if ilp == 1:
 
         @wp.kernel(module=module)
@@ -228,10 +252,17 @@ def _make(law: PairLaw, fast_math: bool, tile: int, ilp: int, unroll: bool) -> S
             params: wp.vec4,
             bodies: wp.array[wp.vec4],
             n: int,
+            split: int,
+            tiles_per_chunk: int,
             forces: wp.array[wp.vec3],
+            partial: wp.array2d[wp.vec3],
         ):
             # every thread of the block must reach tile_load: no early return
-            i = wp.tid()
+            tid = wp.tid()
+            blk = tid // TILE
+            ib = blk // split
+            chunk = blk - ib * split
+            i = ib * TILE + (tid - blk * TILE)
             valid = i < n
             bi = wp.vec4(0.0)
             if valid:
@@ -239,7 +270,9 @@ def _make(law: PairLaw, fast_math: bool, tile: int, ilp: int, unroll: bool) -> S
             xi = wp.vec3(bi[0], bi[1], bi[2])
             si = bi[3]
             f = wp.vec3(0.0)
-            for k in range((n + TILE - 1) // TILE):
+            k0 = chunk * tiles_per_chunk
+            k1 = wp.min(k0 + tiles_per_chunk, (n + TILE - 1) // TILE)
+            for k in range(k0, k1):
                 t = wp.tile_load(bodies, shape=TILE, offset=k * TILE, storage="shared")
                 for jj in range(TILE):
                     bj = t[jj]
@@ -252,7 +285,10 @@ def _make(law: PairLaw, fast_math: bool, tile: int, ilp: int, unroll: bool) -> S
             if wp.static(separable):
                 f = f * (params[0] * si)
             if valid:
-                forces[i] = forces[i] + f
+                if split == 1:
+                    forces[i] = forces[i] + f
+                else:
+                    partial[chunk, i] = f
 
     else:
 
@@ -261,12 +297,17 @@ def _make(law: PairLaw, fast_math: bool, tile: int, ilp: int, unroll: bool) -> S
             params: wp.vec4,
             bodies: wp.array[wp.vec4],
             n: int,
+            split: int,
+            tiles_per_chunk: int,
             forces: wp.array[wp.vec3],
+            partial: wp.array2d[wp.vec3],
         ):
             # a block of TILE threads owns 2*TILE bodies: i0 = lane, i1 = lane + TILE
             tid = wp.tid()
             blk = tid // TILE
-            i0 = blk * (2 * TILE) + (tid - blk * TILE)
+            ib = blk // split
+            chunk = blk - ib * split
+            i0 = ib * (2 * TILE) + (tid - blk * TILE)
             i1 = i0 + TILE
             b0 = wp.vec4(0.0)
             b1 = wp.vec4(0.0)
@@ -280,7 +321,9 @@ def _make(law: PairLaw, fast_math: bool, tile: int, ilp: int, unroll: bool) -> S
             s1 = b1[3]
             f0 = wp.vec3(0.0)
             f1 = wp.vec3(0.0)
-            for k in range((n + TILE - 1) // TILE):
+            k0 = chunk * tiles_per_chunk
+            k1 = wp.min(k0 + tiles_per_chunk, (n + TILE - 1) // TILE)
+            for k in range(k0, k1):
                 t = wp.tile_load(bodies, shape=TILE, offset=k * TILE, storage="shared")
                 for jj in range(TILE):
                     bj = t[jj]
@@ -298,16 +341,24 @@ def _make(law: PairLaw, fast_math: bool, tile: int, ilp: int, unroll: bool) -> S
             if wp.static(separable):
                 f0 = f0 * (params[0] * s0)
                 f1 = f1 * (params[0] * s1)
-            if i0 < n:
-                forces[i0] = forces[i0] + f0
-            if i1 < n:
-                forces[i1] = forces[i1] + f1
+            if split == 1:
+                if i0 < n:
+                    forces[i0] = forces[i0] + f0
+                if i1 < n:
+                    forces[i1] = forces[i1] + f1
+            else:
+                if i0 < n:
+                    partial[chunk, i0] = f0
+                if i1 < n:
+                    partial[chunk, i1] = f1
 
-    def tiled_threads(n: int) -> int:
-        """Launch size of ``tiled`` for n bodies (a multiple of the tile)."""
+    def tiled_launch(n: int, split: int) -> tuple[int, int]:
+        """(threads, tiles per chunk) of ``tiled`` for n bodies and ``split`` j-chunks."""
         per_block = tile * ilp
-        return max(1, (n + per_block - 1) // per_block) * tile
+        iblocks = max(1, (n + per_block - 1) // per_block)
+        tiles = max(1, (n + tile - 1) // tile)
+        return iblocks * split * tile, (tiles + split - 1) // split
 
     return SimpleNamespace(direct=direct, tiled=tiled, grid=grid, energy=pair_energy,
                            energy_grid=pair_energy_grid, tile=tile, ilp=ilp,
-                           tiled_threads=tiled_threads, module=module)
+                           tiled_launch=tiled_launch, module=module)

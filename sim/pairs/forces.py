@@ -61,6 +61,8 @@ class PairForce:
         tile, ilp: Tiled-kernel shape (threads per block = bodies per tile; bodies per
             thread).
         unroll: Fully unroll the tile loop (default: on CUDA only).
+        split: Blocks sharing one i-block's j-range (partial sums reduced in a fixed
+            order); default: 1 on the CPU, ~8 blocks per SM on CUDA.
     """
 
     velocity_dependent = False
@@ -69,7 +71,7 @@ class PairForce:
     def __init__(self, law: PairLaw, params, *, method: str = "all_pairs",
                  cutoff: float | None = None, strength="one", fast_math: bool = False,
                  tile: int = K.DEFAULT_TILE, ilp: int = K.DEFAULT_ILP,
-                 unroll: bool | None = None) -> None:
+                 unroll: bool | None = None, split: int | None = None) -> None:
         if method not in PAIR_METHODS:
             raise ValueError(f"unknown pair method '{method}' (expected one of "
                              f"{', '.join(PAIR_METHODS)})")
@@ -87,6 +89,9 @@ class PairForce:
         self.tile = int(tile)
         self.ilp = int(ilp)
         self.unroll = unroll
+        if split is not None and int(split) < 1:
+            raise ValueError("split must be >= 1")
+        self.split = split
         self.model = None
 
     # -- Force protocol ----------------------------------------------------------------
@@ -101,6 +106,10 @@ class PairForce:
         self._bodies = wp.zeros(n, dtype=wp.vec4, device=d)
         self._pe = wp.zeros(max(n, 1), dtype=wp.float64, device=d)
         self._pe_sum = wp.zeros(1, dtype=wp.float64, device=d)
+        self._split = (K.auto_split(d, n, self.tile, self.ilp) if self.split is None
+                       else int(self.split))
+        self._partial = wp.zeros((self._split if self._split > 1 else 1,
+                                  n if self._split > 1 else 1), dtype=wp.vec3, device=d)
         self._grid = None
         if self.method == "grid" or self.cutoff is not None:
             self._grid = NeighborGrid(d, dims=_grid_dims(n))
@@ -118,8 +127,13 @@ class PairForce:
             wp.launch(k.direct, dim=n, inputs=[self.params, self._bodies, n],
                       outputs=[forces], device=d)
         elif self.method == "tiled":
-            wp.launch(k.tiled, dim=k.tiled_threads(n), inputs=[self.params, self._bodies, n],
-                      outputs=[forces], block_dim=k.tile, device=d)
+            threads, per_chunk = k.tiled_launch(n, self._split)
+            wp.launch(k.tiled, dim=threads,
+                      inputs=[self.params, self._bodies, n, self._split, per_chunk],
+                      outputs=[forces, self._partial], block_dim=k.tile, device=d)
+            if self._split > 1:
+                wp.launch(K.reduce_partials, dim=n, inputs=[self._partial, self._split],
+                          outputs=[forces], device=d)
         elif self.method == "grid":
             self._grid.build(state.particle_x, self.cutoff)
             wp.launch(k.grid, dim=n, inputs=[self.params, self.cutoff, self._grid.id,
