@@ -5,11 +5,12 @@ from __future__ import annotations
 
 import math
 import re
+from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import Field, field_validator
+from pydantic import Field, PrivateAttr, field_validator, model_validator
 
-from sim.schema import BuildContext, Section, register_section
+from sim.schema import BuildContext, BuildError, Section, register_section
 
 from .frame import Camera, Light, LightKind, Material, Reflection, Shading
 
@@ -59,6 +60,71 @@ class LightSection(Section):
                      self.exponent, self.name or f"light_{index}")
 
 
+_BLEND_FACTORS = ("ZERO", "ONE", "SRC_COLOR", "ONE_MINUS_SRC_COLOR", "DST_COLOR",
+                  "ONE_MINUS_DST_COLOR", "SRC_ALPHA", "ONE_MINUS_SRC_ALPHA", "DST_ALPHA",
+                  "ONE_MINUS_DST_ALPHA", "CONSTANT_COLOR", "ONE_MINUS_CONSTANT_COLOR",
+                  "CONSTANT_ALPHA", "ONE_MINUS_CONSTANT_ALPHA", "SRC_ALPHA_SATURATE")
+# blend presets: (rgb src, rgb dst, alpha src, alpha dst); "alpha" is straight-alpha over
+# with the alpha channel composited correctly, "premultiplied" expects (a rgb, a) fragments
+BLEND_PRESETS = {
+    "alpha": ("SRC_ALPHA", "ONE_MINUS_SRC_ALPHA", "ONE", "ONE_MINUS_SRC_ALPHA"),
+    "premultiplied": ("ONE", "ONE_MINUS_SRC_ALPHA", "ONE", "ONE_MINUS_SRC_ALPHA"),
+    "additive": ("SRC_ALPHA", "ONE", "ZERO", "ONE"),
+    "multiply": ("DST_COLOR", "ZERO", "ZERO", "ONE"),
+    "screen": ("ONE", "ONE_MINUS_SRC_COLOR", "ZERO", "ONE"),
+}
+Wrap = Literal["repeat", "mirrored_repeat", "clamp_to_edge", "clamp_to_border"]
+RGBA = tuple[float, float, float, float]
+
+
+def _factor(v: str) -> str:
+    f = str(v).upper().removeprefix("GL_")
+    if f not in _BLEND_FACTORS:
+        raise ValueError(f"unknown blend factor {v!r}; expected one of {list(_BLEND_FACTORS)}")
+    return f
+
+
+class ProceduralTexture(Section):
+    """A texture generated at load time (``texture = {procedural = "checker", ...}``)."""
+
+    procedural: Literal["checker", "noise", "bricks"]
+    size: int = Field(64, ge=1, le=8192, description="width = height [texels]")
+    squares: int = Field(8, ge=1, description="checker: squares per side")
+    color0: RGB = (0.9, 0.9, 0.9)
+    color1: RGB = (0.1, 0.1, 0.1)
+    octaves: int = Field(4, ge=1, le=12, description="noise: octaves")
+    cells: int = Field(4, ge=1, le=1024, description="noise: lattice cells of octave 0")
+    seed: int = 0
+    rows: int = Field(8, ge=1, description="bricks: rows")
+    cols: int = Field(4, ge=1, description="bricks: bricks per row")
+
+
+class SkyGradient(Section):
+    """A cube map generated from a sky gradient (``environment = {sky = {...}}``)."""
+
+    size: int = Field(32, ge=1, le=4096, description="face edge [texels]")
+    zenith: RGB = (0.15, 0.35, 0.85)
+    horizon: RGB = (0.75, 0.85, 0.95)
+    ground: RGB = (0.25, 0.22, 0.2)
+    sun_direction: Vec3 = (0.4, 0.6, -0.7)
+    sun_color: RGB = (6.0, 5.5, 4.5)
+
+
+class EnvironmentSpec(Section):
+    sky: SkyGradient | None = None
+    faces: list[str] | None = Field(
+        None, description="six images +X, -X, +Y, -Y, +Z, -Z (OpenGL order), scene-relative")
+
+    @model_validator(mode="after")
+    def _one(self):
+        if (self.sky is None) == (self.faces is None):
+            raise ValueError("give exactly one of 'sky' (a gradient) or 'faces' (six images)")
+        if self.faces is not None and len(self.faces) != 6:
+            raise ValueError(f"faces needs 6 images (+X, -X, +Y, -Y, +Z, -Z), got "
+                             f"{len(self.faces)}")
+        return self
+
+
 class MaterialSection(Section):
     name: str
     color: RGB | None = Field(None, description="shorthand: kd = color, ka = 0.1 color")
@@ -71,9 +137,60 @@ class MaterialSection(Section):
     shading: Literal["flat", "gouraud", "phong", "unlit"] = "phong"
     reflection: Literal["phong", "blinn_phong"] = "blinn_phong"
     cull_backfaces: bool = True
-    blend: tuple[str, str] | None = Field(
-        None, description="(src, dst) factors, e.g. ['SRC_ALPHA', 'ONE_MINUS_SRC_ALPHA']")
+    blend: tuple[str, str] | Literal["alpha", "premultiplied", "additive", "multiply",
+                                     "screen"] | None = Field(
+        None, description="(src, dst) factors, e.g. ['SRC_ALPHA', 'ONE_MINUS_SRC_ALPHA'], or "
+                          "a preset: alpha, premultiplied, additive, multiply, screen")
     blend_equation: Literal["add", "subtract", "reverse_subtract", "min", "max"] = "add"
+    blend_alpha: tuple[str, str] | None = Field(
+        None, description="(src, dst) factors of the alpha channel (default: as blend)")
+    blend_equation_alpha: Literal["add", "subtract", "reverse_subtract", "min",
+                                  "max"] | None = None
+    blend_color: RGBA = Field((0.0, 0.0, 0.0, 0.0), description="CONSTANT_COLOR / _ALPHA")
+    premultiplied: bool = Field(False, description="emit (alpha rgb, alpha) fragments")
+    depth_write: bool | None = Field(None, description="blended surfaces write depth")
+    texture: str | ProceduralTexture | None = Field(
+        None, description="color texture: an image file (scene-relative) or a procedural one")
+    texture_colorspace: Literal["srgb", "linear"] = "srgb"
+    wrap: Wrap | tuple[Wrap, Wrap] = Field("repeat", description="wrap mode, or (s, t)")
+    filter: Literal["nearest", "bilinear", "trilinear"] = "trilinear"
+    border_color: RGBA = (0.0, 0.0, 0.0, 0.0)
+    uv_scale: tuple[float, float] = (1.0, 1.0)
+    uv_offset: tuple[float, float] = (0.0, 0.0)
+    mapping: Literal["uv", "planar", "cylindrical", "spherical", "box"] = Field(
+        "uv", description="uv: the mesh's texture coordinates; else a two-part mapping")
+    mapping_center: Vec3 = Field((0.0, 0.0, 0.0), description="model-space centre [m]")
+    mapping_scale: float = Field(1.0, gt=0, description="planar/box/cylinder: uv per metre")
+    environment: Literal["sky"] | str | EnvironmentSpec | None = Field(
+        None, description="cube map: 'sky' (default gradient), a directory or pattern of "
+                          "px/nx/py/ny/pz/nz images, or {sky = {...}} / {faces = [...]}")
+    reflectivity: float = Field(0.0, ge=0, le=1, description="mix of the reflected color")
+    bump: str | ProceduralTexture | None = Field(
+        None, description="height map (linear data) perturbing the normal")
+    bump_scale: float = Field(1.0, description="height amplitude (tilt = atan(k dh/du))")
+    normal_map: str | None = Field(None, description="tangent-space normal map (linear)")
+
+    _material: object = PrivateAttr(default=None)
+
+    @field_validator("blend")
+    @classmethod
+    def _blend(cls, v):
+        if isinstance(v, tuple):
+            return (_factor(v[0]), _factor(v[1]))
+        return v
+
+    @field_validator("blend_alpha")
+    @classmethod
+    def _blend_alpha(cls, v):
+        return None if v is None else (_factor(v[0]), _factor(v[1]))
+
+    @model_validator(mode="after")
+    def _consistent(self):
+        if self.bump is not None and self.normal_map is not None:
+            raise ValueError("give 'bump' (a height map) or 'normal_map', not both")
+        if self.reflectivity > 0 and self.environment is None:
+            raise ValueError("'reflectivity' needs an 'environment' cube map")
+        return self
 
     @field_validator("name")
     @classmethod
@@ -83,11 +200,108 @@ class MaterialSection(Section):
         return v
 
     def to_material(self) -> Material:
+        """The Material (textures are attached by the section's build, which knows the
+        scene directory to resolve their files against)."""
         kd = self.color if self.color is not None else self.kd
         ka = self.ka if self.ka is not None else tuple(0.1 * c for c in kd)
-        return Material(self.name, ka, kd, self.ks, self.shininess, self.emission, self.alpha,
-                        Shading[self.shading.upper()], Reflection[self.reflection.upper()],
-                        self.cull_backfaces, self.blend, self.blend_equation)
+        blend, params = self.blend, {}
+        if isinstance(blend, str):
+            s, d, sa, da = BLEND_PRESETS[blend]
+            blend, params["blend_alpha"] = (s, d), (sa, da)
+            params["premultiplied"] = self.blend == "premultiplied"
+        if self.blend_alpha is not None:
+            params["blend_alpha"] = self.blend_alpha
+        if self.blend_equation_alpha is not None:
+            params["blend_equation_alpha"] = self.blend_equation_alpha
+        if self.premultiplied:
+            params["premultiplied"] = True
+        if self.depth_write is not None:
+            params["depth_write"] = self.depth_write
+        params.update(blend_color=self.blend_color, uv_scale=self.uv_scale,
+                      uv_offset=self.uv_offset, mapping=self.mapping,
+                      mapping_center=self.mapping_center, mapping_scale=self.mapping_scale,
+                      reflectivity=self.reflectivity, bump_scale=self.bump_scale)
+        mat = Material(self.name, ka, kd, self.ks, self.shininess, self.emission, self.alpha,
+                       Shading[self.shading.upper()], Reflection[self.reflection.upper()],
+                       self.cull_backfaces, blend, self.blend_equation, params=params)
+        self._material = mat
+        return mat
+
+    def attach_textures(self, ctx: BuildContext, key: str, cache: dict) -> None:
+        """Load / generate this material's textures into its Material (paths relative to
+        the scene file); errors name the key."""
+        from . import textures as T
+
+        mat = self._material if self._material is not None else self.to_material()
+        wrap = (self.wrap, self.wrap) if isinstance(self.wrap, str) else self.wrap
+        params = dict(wrap_s=wrap[0], wrap_t=wrap[1], filter=self.filter,
+                      border=self.border_color)
+
+        def image(field: str, spec, colorspace: str):
+            if isinstance(spec, ProceduralTexture):
+                ck = (field, spec.model_dump_json(), colorspace, tuple(params.items()))
+                if ck not in cache:
+                    cache[ck] = _procedural(spec, colorspace, params)
+                return cache[ck]
+            path = ctx.resolve_asset(f"{key}.{field}", spec)
+            ck = (str(path), colorspace, tuple(params.items()))
+            if ck not in cache:
+                try:
+                    cache[ck] = T.load_texture(path, colorspace=colorspace, **params)
+                except ValueError as exc:
+                    raise BuildError(f"{key}.{field}", str(exc), spec) from None
+            return cache[ck]
+
+        if self.texture is not None:
+            mat.textures["diffuse"] = image("texture", self.texture, self.texture_colorspace)
+        if self.bump is not None:
+            mat.textures["height"] = image("bump", self.bump, "linear")
+        if self.normal_map is not None:
+            mat.textures["normal"] = image("normal_map", self.normal_map, "linear")
+        env = self.environment
+        if env is not None:
+            k = f"{key}.environment"
+            try:
+                if env == "sky":
+                    mat.textures["environment"] = cache.setdefault(("sky",), T.sky_cube_map())
+                elif isinstance(env, EnvironmentSpec) and env.sky is not None:
+                    sk = env.sky
+                    mat.textures["environment"] = T.sky_cube_map(
+                        sk.size, zenith=sk.zenith, horizon=sk.horizon, ground=sk.ground,
+                        sun_direction=sk.sun_direction, sun_color=sk.sun_color)
+                elif isinstance(env, EnvironmentSpec):
+                    paths = [ctx.resolve_asset(f"{k}.faces[{i}]", f)
+                             for i, f in enumerate(env.faces)]
+                    mat.textures["environment"] = T.load_cube_map(paths)
+                else:
+                    where = str(env) if "{}" in str(env) else str(
+                        ctx.resolve_asset(k, str(env)))
+                    if "{}" in where and not Path(where).is_absolute():
+                        where = str(ctx.scene_dir / where)
+                    mat.textures["environment"] = T.load_cube_map(where)
+            except ValueError as exc:
+                raise BuildError(k, str(exc), str(env)) from None
+
+
+def _procedural(spec: ProceduralTexture, colorspace: str, params: dict):
+    from . import textures as T
+
+    if spec.procedural == "checker":
+        return T.checker(spec.size, squares=spec.squares, color0=spec.color0,
+                         color1=spec.color1, colorspace=colorspace, **params)
+    if spec.procedural == "noise":
+        return T.noise(spec.size, octaves=spec.octaves, cells=spec.cells, seed=spec.seed,
+                       color0=spec.color0, color1=spec.color1, colorspace=colorspace, **params)
+    tex = T.bricks(spec.size, rows=spec.rows, cols=spec.cols)
+    tex.wrap_s, tex.wrap_t, tex.filter = params["wrap_s"], params["wrap_t"], params["filter"]
+    return tex
+
+
+def _build_materials(items: list[MaterialSection], ctx: BuildContext) -> None:
+    """Attach the materials' textures (files resolved against the scene directory)."""
+    cache: dict = {}
+    for i, it in enumerate(items):
+        it.attach_textures(ctx, f"materials[{i}]", cache)
 
 
 class RenderSection(Section):
@@ -121,8 +335,9 @@ def _build_look(_value, ctx: BuildContext) -> None:
 register_section("camera", CameraSection, build=_build_look, order=90, doc="the shot's camera")
 register_section("lights", LightSection, many=True, build=_build_look, order=90,
                  doc="light sources: ambient, point, directional, spot")
-register_section("materials", MaterialSection, many=True, build=_build_look, order=90,
-                 doc="materials: ka, kd, ks, shininess, emission, alpha, shading, blending")
+register_section("materials", MaterialSection, many=True, build=_build_materials, order=90,
+                 doc="materials: ka, kd, ks, shininess, emission, alpha, shading, blending, "
+                     "textures, mapping, environment, bump / normal maps")
 register_section("render", RenderSection, build=_build_look, order=90,
                  doc="resolution, supersampling, background, renderer")
 register_section("output", OutputSection, build=_build_look, order=90,

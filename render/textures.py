@@ -30,7 +30,7 @@ import numpy as np
 __all__ = ["Texture", "CubeMap", "load_texture", "load_cube_map", "checker", "noise",
            "bake", "mip_chain", "sky_cube_map", "srgb_to_linear", "linear_to_srgb",
            "planar_uv", "cylindrical_uv", "spherical_uv", "box_uv", "map_uvs",
-           "compute_tangents", "cube_face_texel", "WRAP_MODES", "FILTERS", "MAPPINGS",
+           "compute_tangents", "cube_face_texel", "height_to_normal", "bricks", "WRAP_MODES", "FILTERS", "MAPPINGS",
            "CUBE_FACES"]
 
 WRAP_MODES = ("repeat", "mirrored_repeat", "clamp_to_edge", "clamp_to_border")
@@ -351,6 +351,27 @@ def bricks(width: int = 128, height: int | None = None, *, rows: int = 8, cols: 
     d = np.minimum(np.minimum(fx, 1 - fx) * rows / cols, np.minimum(fy, 1 - fy))
     h = np.clip((d - mortar * 0.5) / (mortar * 0.5), 0.0, 1.0)
     return Texture(h.astype(np.float32), colorspace="linear", name="bricks")
+
+
+def height_to_normal(height: Texture, scale: float = 1.0) -> Texture:
+    """A tangent-space normal map (linear, rgb = (n + 1) / 2) of a height map: the
+    stored-perturbation form of the same bump, n = normalize(-k dh/du, -k dh/dv, 1) with
+    central differences per uv unit (wrapping as the height map's wrap_s / wrap_t)."""
+    h = np.asarray(height.data[:, :, 0], np.float64)
+    H, W = h.shape
+    if height.wrap_s == "repeat":
+        hu = (np.roll(h, -1, 1) - np.roll(h, 1, 1)) * W / 2.0
+    else:
+        hu = np.gradient(h, axis=1) * W
+    if height.wrap_t == "repeat":
+        hv = (np.roll(h, -1, 0) - np.roll(h, 1, 0)) * H / 2.0
+    else:
+        hv = np.gradient(h, axis=0) * H
+    n = np.stack([-scale * hu, -scale * hv, np.ones_like(h)], -1)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    return Texture((0.5 * (n + 1.0)).astype(np.float32), colorspace="linear",
+                   wrap_s=height.wrap_s, wrap_t=height.wrap_t, filter="bilinear",
+                   name=f"{height.name}_normal")
 
 
 # -- cube maps -----------------------------------------------------------------------------------------

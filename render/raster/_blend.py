@@ -260,6 +260,8 @@ def splat_points_additive(
                     if ortho != 0:
                         v = -view_dir
                     rgb = shade(lights, p, n, v, colors[pid], material)
+                    if material.shading == 3:  # unlit: the particle's color plus emission
+                        rgb = colors[pid] + material.emission
                     for k in range(3):
                         q = wp.clamp(rgb[k] * fs[k], 0.0, 64.0)
                         wp.atomic_add(acc, y, x, k, wp.int64(q * FIXED_SCALE + 0.5))

@@ -14,6 +14,7 @@ import warp as wp
 
 from ..camera import camera_matrices
 from ..frame import Frame
+from ._blend import AdditivePoints, is_additive
 from ._shading import make_lights, make_material
 from .framebuffer import Framebuffer
 from .points import draw_points
@@ -87,12 +88,22 @@ class Rasterizer:
             for ls in frame.lines:
                 draw_lines(fb, ls, view=view, proj=proj, clip=self.line_clip,
                            raster=self.line_raster)
+        additive = []
         for pts in frame.points:
             mat = make_material(frame.material(pts.material))
+            if is_additive(mat):  # emissive sparks: added after every other surface
+                additive.append((pts, mat))
+                continue
             draw_points(fb, pts.positions, pts.radii, pts.colors, pts.alive, start=pts.start,
                         count=pts.size, view=view, proj=proj, eye=frame.camera.eye, ortho=ortho,
                         lights=lights, material=mat)
         self.triangles.blend(fb)
+        if additive:
+            if getattr(self, "_additive", None) is None:
+                self._additive = AdditivePoints()
+            for pts, mat in additive:
+                self._additive.draw(fb, pts, mat, view=view, proj=proj, eye=frame.camera.eye,
+                                    ortho=ortho, lights=lights, name=pts.material)
         return fb
 
     def render_device(self, frame: Frame) -> wp.array:
