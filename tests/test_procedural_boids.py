@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 import sim
 from sim.procedural import Boids, BoidsConfig, order_parameter
@@ -101,3 +102,15 @@ def test_boids_are_deterministic_on_the_cpu(device):
     a = _flock(x, v, cfg, frames=5, device=device)
     b = _flock(x, v, cfg, frames=5, device=device)
     np.testing.assert_array_equal(a[0], b[0])
+
+
+@pytest.mark.gpu
+def test_cuda_boids_match_the_cpu(cuda_device):
+    """Same neighbour order on both devices (stable grid sort, no atomics): trajectories
+    agree to float rounding over a short run (tolerance 1e-3 m after 10 frames)."""
+    rng = np.random.default_rng(5)
+    x, v = rng.random((2000, 3)) * 6, rng.normal(size=(2000, 3))
+    cfg = BoidsConfig(radius=0.8, separation_radius=0.3)
+    a = _flock(x, v, cfg, frames=10, device="cpu")
+    b = _flock(x, v, cfg, frames=10, device=cuda_device)
+    np.testing.assert_allclose(a[0], b[0], atol=1e-3)

@@ -199,3 +199,28 @@ def test_scene_errors_name_the_key(tmp_path):
     p.write_text('version = 1\n[[emitters]]\nname = "a"\nspread = 200\n')
     with pytest.raises(SceneError, match=r"emitters\[0\]\.spread"):
         render.load(p, device="cpu")
+
+
+@pytest.mark.gpu
+def test_cuda_emission_matches_the_cpu_slot_for_slot(cuda_device):
+    """Discrete choices (which slot, which id, how many) are identical on CPU and CUDA;
+    positions agree to float rounding (fused multiply-adds differ): 1e-4 m here."""
+    def run(device):
+        b = sim.ModelBuilder()
+        rk = Emitter(b, EmitterConfig(name="r", rate=6.0, capacity=16, speed=9.0, spread=5.0,
+                                      lifetime=50.0, event="apex", seed=3))
+        sp = Emitter(b, EmitterConfig(name="s", rate=500.0, capacity=4000, speed=3.0,
+                                      spread=180.0, lifetime=0.5, lifetime_jitter=0.3,
+                                      burst_count=60, seed=3))
+        sp.listen_to(rk)
+        s = sim.Simulator(b.finalize(device), fps=30, substeps=2)
+        s.run(50)
+        return s.state.to_numpy(), sp.counters(s.state)
+
+    a, ca = run("cpu")
+    b, cb = run(cuda_device)
+    assert ca == cb
+    np.testing.assert_array_equal(a["particle_alive"], b["particle_alive"])
+    np.testing.assert_array_equal(a["extra.particle_id"], b["extra.particle_id"])
+    live = a["particle_alive"] == 1
+    np.testing.assert_allclose(a["particle_x"][live], b["particle_x"][live], atol=1e-4)

@@ -147,3 +147,13 @@ def test_camera_node_looks_at_its_target():
     d = np.asarray(target) - np.asarray(eye)
     np.testing.assert_allclose(d, -np.asarray(eye) / 5.0, atol=1e-12)
     assert np.dot(up, [0, 1, 0]) > 0.7
+
+
+@pytest.mark.gpu
+def test_cuda_level_kernel_matches_the_traversal(cuda_device):
+    g = random_tree(20000, seed=9)
+    ref = g.world_reference()
+    g.finalize(device=cuda_device)
+    got = g.world_numpy().astype(np.float64)
+    scale = np.maximum(np.abs(ref).max(axis=(1, 2), keepdims=True), 1.0)
+    assert np.max(np.abs(got - ref) / scale) < 1e-5

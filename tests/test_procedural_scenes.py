@@ -4,6 +4,7 @@ drawables they promise."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from sim.procedural import Emitter
 
@@ -61,3 +62,97 @@ def test_forest_scene_instances_branches_over_the_terrain(run_scene):
     e0 = np.asarray(f.camera.eye)
     shot.simulator.step_frame()
     assert np.linalg.norm(np.asarray(shot.frame().camera.eye) - e0) > 1e-3
+
+
+def _write(tmp_path, text):
+    p = tmp_path / "s.toml"
+    p.write_text("version = 1\n" + text)
+    return p
+
+
+def test_mesh_emitter_on_the_terrain_surface(tmp_path):
+    import render
+
+    p = _write(tmp_path, """
+[sim]
+gravity = [0.0, 0.0, 0.0]
+[terrain]
+method = "diamond_square"
+resolution = 17
+size = 8.0
+amplitude = 1.0
+collide = false
+[[emitters]]
+name = "mist"
+shape = "mesh"
+mesh = "terrain"
+rate = 300.0
+capacity = 50
+speed = 0.0
+subframe = false
+""")
+    shot = render.load(p, device="cpu")
+    em = _emitter(shot, "mist")
+    terr = shot.extras["procedural_terrain"]
+    shot.simulator.step_frame()
+    x = shot.simulator.state.particle_x.numpy()[em.start:em.start + em.capacity]
+    assert shot.simulator.state.particle_alive.numpy()[em.start:em.start + 10].all()
+    # points on a triangle lie on the bilinear patch's diagonal split, within its sag
+    np.testing.assert_allclose(x[:10, 1], terr.height(x[:10, 0], x[:10, 2]), atol=0.15)
+    assert np.all(np.abs(x[:10, [0, 2]]) <= 4.0 + 1e-5)
+
+
+def test_light_and_camera_nodes_follow_their_channels(tmp_path):
+    import render
+
+    p = _write(tmp_path, """
+[sim]
+fps = 10
+[[lights]]
+type = "point"
+name = "lamp"
+[[nodes]]
+name = "lamp_node"
+light = "lamp"
+translate = [0.0, 2.0, 0.0]
+[[nodes]]
+name = "eye"
+translate = [0.0, 1.0, 6.0]
+look_at = [0.0, 1.0, 0.0]
+[graph]
+camera = "eye"
+camera_fov = 30
+[[channels]]
+node = "lamp_node"
+property = "translate.x"
+times = [0.0, 1.0]
+values = [0.0, 5.0]
+""")
+    shot = render.load(p, device="cpu")
+    shot.simulator.run(4)
+    f = shot.frame()
+    lamp = next(li for li in f.lights if li.name == "lamp")
+    np.testing.assert_allclose(lamp.position, [2.0, 2.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(f.camera.eye, [0.0, 1.0, 6.0], atol=1e-9)
+    np.testing.assert_allclose(f.camera.target, [0.0, 1.0, 5.0], atol=1e-9)
+    assert f.camera.fov_y == pytest.approx(np.radians(30.0))
+
+
+@pytest.mark.parametrize("text,key", [
+    ('[[nodes]]\nname = "a"\nparent = "nobody"\n', r"nodes\[0\]\.parent"),
+    ('[[nodes]]\nname = "a"\nprototype = "ghost"\n', r"nodes\[0\]\.prototype"),
+    ('[[nodes]]\nname = "a"\n[[channels]]\nnode = "a"\nproperty = "translate"\n'
+     'times = [0.0, 1.0]\nvalues = [[0.0, 0.0, 0.0]]\n', r"channels\[0\]\.values"),
+    ('[[nodes]]\nname = "a"\n[[channels]]\nnode = "a"\nproperty = "spin"\n'
+     'times = [0.0]\nvalues = [1.0]\n', r"channels\[0\]"),
+    ('[[lsystems]]\naxiom = "X"\nrules = { X = "+X" }\n', r"lsystems\[0\]\.axiom"),
+    ('[graph]\ncamera = "nope"\n', r"graph\.camera"),
+    ('[flock]\nmin_speed = 5.0\nmax_speed = 2.0\n', r"flock\.min_speed"),
+    ('[car]\npath = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]]\n', r"car\.path"),
+])
+def test_bad_procedural_sections_name_the_key(tmp_path, text, key):
+    import render
+    from render.scene import SceneError
+
+    with pytest.raises(SceneError, match=key):
+        render.load(_write(tmp_path, text), device="cpu")
