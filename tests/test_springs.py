@@ -155,6 +155,30 @@ def test_implicit_matches_reference_at_small_steps():
     np.testing.assert_allclose(a, b, atol=3e-3)
 
 
+def test_cpu_single_pass_matches_gather_path():
+    """The CPU single-pass step (each spring once, serial order) and the gather step that
+    CUDA runs (each particle sums its springs) agree to float rounding; gather conserves
+    momentum to the bit (opposite forces are computed from negated differences)."""
+    def run(serial):
+        b = sim.ModelBuilder(gravity=(0.0, 0.0, 0.0))
+        sim.add_cloth_grid(b, corner=(0, 0, 0), edge_u=(1, 0, 0), edge_v=(0, 0.3, 1),
+                           resolution=(7, 6), mass=0.5, stiffness=40.0, damping=0.05,
+                           velocity=(0.0, 0.0, 0.0))
+        model = b.finalize("cpu")
+        s = sim.Simulator(model, sim.make_solver("springs", model, serial_cpu=serial), fps=30,
+                          substeps=10)
+        x = s.state.particle_x.numpy()
+        x[0] += (0.05, 0.1, 0.0)  # a kick: waves through the cloth
+        s.state.particle_x.assign(x)
+        s.run(20)
+        return s.state.particle_x.numpy(), s.state.particle_v.numpy()
+
+    (xa, va), (xb, vb) = run(True), run(False)
+    np.testing.assert_allclose(xa, xb, atol=1e-5)
+    assert np.abs(xa - run(True)[0]).max() == 0.0  # deterministic
+    assert np.abs(vb.sum(0)).max() < 1e-5  # momentum stays zero
+
+
 def test_cloth_drapes_on_sphere_without_penetration():
     b = sim.ModelBuilder()
     body = sim.add_cloth_grid(b, corner=(-0.6, 1.0, -0.6), edge_u=(1.2, 0, 0), edge_v=(0, 0, 1.2),
@@ -297,17 +321,40 @@ def test_wave_drops_are_seeded_and_damped():
 @pytest.mark.gpu
 def test_cuda_matches_cpu(cuda_device):
     """The CUDA gather path (one graph per frame) against the CPU single-pass path: same
-    physics up to float rounding order (a smooth drape over 30 frames: < 1 mm)."""
+    physics up to float rounding order (a cloth swinging from two pins, 30 frames: < 1 mm)."""
     def run(dev, solver):
         b = sim.ModelBuilder()
         sim.add_cloth_grid(b, corner=(-0.5, 1.0, 0.5), edge_u=(1, 0, 0), edge_v=(0, 0, -1),
-                           resolution=(12, 12), mass=0.1, stiffness=300.0, bend_stiffness=5.0,
-                           damping=0.05)
-        b.add_sphere_collider((0.0, 0.5, 0.0), 0.3, restitution=0.0, friction=0.3)
+                           resolution=(12, 12), mass=0.5, stiffness=50.0, bend_stiffness=2.0,
+                           damping=0.05, pinned=[(0, 0), (-1, 0)])
         model = b.finalize(dev)
+        assert model.stable_dt() > 1.0 / 600
         s = sim.Simulator(model, sim.make_solver(solver, model), fps=30, substeps=20)
         s.run(30)
         return s.state.particle_x.numpy()
 
     for solver in ("springs", "springs_implicit"):
         np.testing.assert_allclose(run(cuda_device, solver), run("cpu", solver), atol=1e-3)
+
+
+@pytest.mark.parametrize("repel", [False, True])
+def test_self_repulsion_stops_cloth_passing_through_cloth(repel):
+    b = sim.ModelBuilder()
+    # lower sheet: a fixed 11 x 11 grid (spacing 0.05); upper: 6 x 6 (spacing 0.08) falling
+    lower = sim.add_cloth_grid(b, corner=(0, 1.0, 0.5), edge_u=(0.5, 0, 0), edge_v=(0, 0, -0.5),
+                               resolution=(11, 11), mass=0.1, stiffness=50.0, damping=0.01,
+                               pinned=[(i, j) for i in range(11) for j in range(11)])
+    upper = sim.add_cloth_grid(b, corner=(0.05, 1.05, 0.45), edge_u=(0.4, 0, 0),
+                               edge_v=(0, 0, -0.4), resolution=(6, 6), mass=0.1, stiffness=50.0,
+                               damping=0.01)
+    if repel:
+        sim.add_self_repulsion(b, [lower, upper], thickness=0.06, stiffness=50.0, damping=0.1)
+    model = b.finalize("cpu")
+    s = sim.Simulator(model, sim.make_solver("springs", model, auto_substeps=True), fps=30,
+                      substeps=1)
+    s.run(20)
+    y = s.state.particle_x.numpy()[upper.particles.start:upper.particles.stop, 1]
+    if repel:
+        assert y.min() > 1.0 + 0.03  # resting on the lower sheet, at least half the thickness
+    else:
+        assert y.max() < 1.0  # fell straight through

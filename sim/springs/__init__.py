@@ -17,6 +17,7 @@ from .builders import (
     mesh_edges,
 )
 from .normals import NormalWeighting, VertexNormals, face_normals, vertex_normals, vertex_triangle_csr
+from .repulsion import SelfRepulsion, add_self_repulsion
 from .solver import SolverImplicitSprings, SolverSprings
 from .springs import Springs, find_springs, springs_of
 from .visuals import SpringLines, SpringMesh
@@ -27,6 +28,7 @@ __all__ = [
     "LinearMotion",
     "NormalWeighting",
     "Oscillation",
+    "SelfRepulsion",
     "SolverImplicitSprings",
     "SolverSprings",
     "SpringBody",
@@ -39,6 +41,7 @@ __all__ = [
     "add_kinematic_driver",
     "add_mesh_springs",
     "add_rope",
+    "add_self_repulsion",
     "add_soft_lattice",
     "add_wave_surface",
     "face_normals",

@@ -553,3 +553,40 @@ def wave_commit(
     tid = wp.tid()
     p = x[start + tid]
     x[start + tid] = wp.vec3(p[0], rest_height + h_new[tid], p[2])
+
+
+# -- self-repulsion through the engine's neighbour grid ---------------------------------------
+@wp.kernel
+def self_repulsion(
+    # Model:
+    grid: wp.uint64,
+    member: wp.array[wp.int32],  # 1 for particles that take part
+    thickness: float,  # [m] contact distance
+    stiffness: float,  # [N/m]
+    damping: float,  # [N s/m] on the approach speed
+    # State in:
+    x: wp.array[wp.vec3],
+    v: wp.array[wp.vec3],
+    alive: wp.array[wp.int32],
+    # Out (accumulated):
+    forces: wp.array[wp.vec3],
+):
+    """Penalty force between member particles closer than ``thickness`` (cloth folding
+    onto itself, bodies touching). Each particle gathers its own contacts in the grid's
+    stable order: deterministic, no atomics."""
+    i = wp.tid()
+    if member[i] == 0 or alive[i] == 0:
+        return
+    xi = x[i]
+    vi = v[i]
+    f = wp.vec3(0.0)
+    for j in wp.hash_grid_query(grid, xi, thickness):
+        if j != i and member[j] != 0 and alive[j] != 0:
+            d = xi - x[j]
+            l2 = wp.length_sq(d)
+            if l2 < thickness * thickness and l2 > 0.0:
+                l = wp.sqrt(l2)
+                n = d / l
+                vn = wp.dot(vi - v[j], n)
+                f = f + n * (stiffness * (thickness - l) - damping * wp.min(vn, 0.0))
+    forces[i] = forces[i] + f

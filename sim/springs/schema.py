@@ -24,6 +24,7 @@ from .builders import (
     add_rope,
     add_soft_lattice,
 )
+from .repulsion import add_self_repulsion
 from .waves import add_wave_surface
 
 Vec3 = tuple[float, float, float]
@@ -157,6 +158,15 @@ class WavesSection(Section):
     material: str | None = None
 
 
+class SelfRepulsionSection(Section):
+    """Particle-particle repulsion among all spring bodies of the scene (cloth, ropes,
+    lattices, meshes) through the engine's neighbour grid."""
+
+    thickness: float = Field(gt=0, description="contact distance [m] (below the rest spacing)")
+    stiffness: float = Field(500.0, ge=0, description="penalty stiffness [N/m]")
+    damping: float = Field(0.0, ge=0, description="damping of the approach speed [N s/m]")
+
+
 class SpringSolverSection(Section):
     """Options of the spring solvers."""
 
@@ -179,6 +189,11 @@ def _animate(body, section, key: str, ctx: BuildContext) -> None:
     add_kinematic_driver(ctx.builder, body.pinned, section.motion.to_motion())
 
 
+def _register(body, ctx: BuildContext) -> None:
+    ctx.visuals.append(body.visual)
+    ctx.extras.setdefault("spring_bodies", []).append(body)
+
+
 def _build_cloth(items: list[ClothSection], ctx: BuildContext) -> None:
     names = [c.name for c in items]
     for i, c in enumerate(items):
@@ -197,7 +212,7 @@ def _build_cloth(items: list[ClothSection], ctx: BuildContext) -> None:
         except ValueError as exc:
             raise BuildError(key, str(exc)) from None
         _animate(body, c, key, ctx)
-        ctx.visuals.append(body.visual)
+        _register(body, ctx)
 
 
 def _build_rope(items: list[RopeSection], ctx: BuildContext) -> None:
@@ -216,7 +231,7 @@ def _build_rope(items: list[RopeSection], ctx: BuildContext) -> None:
                         name=_unique_name(names, i, r.name), material=r.material)
         body.visual.color = r.line_color
         _animate(body, r, key, ctx)
-        ctx.visuals.append(body.visual)
+        _register(body, ctx)
 
 
 def _build_lattice(items: list[LatticeSection], ctx: BuildContext) -> None:
@@ -235,7 +250,7 @@ def _build_lattice(items: list[LatticeSection], ctx: BuildContext) -> None:
         except ValueError as exc:
             raise BuildError(f"{key}.pinned", str(exc), s.pinned) from None
         _animate(body, s, key, ctx)
-        ctx.visuals.append(body.visual)
+        _register(body, ctx)
 
 
 def _build_spring_mesh(items: list[SpringMeshSection], ctx: BuildContext) -> None:
@@ -257,7 +272,7 @@ def _build_spring_mesh(items: list[SpringMeshSection], ctx: BuildContext) -> Non
         except ValueError as exc:
             raise BuildError(key, str(exc)) from None
         _animate(body, s, key, ctx)
-        ctx.visuals.append(body.visual)
+        _register(body, ctx)
 
 
 def _build_waves(w: WavesSection | None, ctx: BuildContext) -> None:
@@ -274,6 +289,17 @@ def _build_waves(w: WavesSection | None, ctx: BuildContext) -> None:
         source_path_radius=w.source_path_radius, source_path_speed=w.source_path_speed,
         seed=ctx.seed, color=w.color, name=w.name, material=w.material)
     ctx.visuals.append(body.visual)
+
+
+def _build_repulsion(r: SelfRepulsionSection | None, ctx: BuildContext) -> None:
+    if r is None:
+        return
+    bodies = ctx.extras.get("spring_bodies", [])
+    if not bodies:
+        raise BuildError("self_repulsion", "needs spring bodies ([[cloth]], [[rope]], "
+                         "[[lattice]] or [[spring_mesh]])")
+    add_self_repulsion(ctx.builder, bodies, thickness=r.thickness, stiffness=r.stiffness,
+                       damping=r.damping)
 
 
 def _build_solver(s: SpringSolverSection | None, ctx: BuildContext) -> None:
@@ -297,5 +323,7 @@ register_section("spring_mesh", SpringMeshSection, many=True, build=_build_sprin
                  order=50, doc="springs along the edges of an inline triangle mesh")
 register_section("waves", WavesSection, build=_build_waves, order=50,
                  doc="height-field water surface with drops and a moving source")
+register_section("self_repulsion", SelfRepulsionSection, build=_build_repulsion, order=52,
+                 doc="particle self-repulsion of the spring bodies (neighbour grid)")
 register_section("spring_solver", SpringSolverSection, build=_build_solver, order=55,
                  doc="spring solver options: cg_iterations, auto_substeps")

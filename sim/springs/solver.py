@@ -94,17 +94,22 @@ class SolverSprings(_SpringSolverBase):
             ``safety * Springs.stable_dt`` (host arithmetic, decided once per dt: still one
             CUDA graph per frame), so a scene is stable without tuning ``[sim].substeps``.
         safety: Fraction of the explicit bound used by ``auto_substeps``.
+        serial_cpu: On the CPU use the single-pass kernel that relies on serial thread
+            order (each spring evaluated once); False runs the device-agnostic gather kernel
+            (the CUDA path) on the CPU as well.
     """
 
     def __init__(self, model, *, integrator: Integrator | str = Integrator.SEMI_IMPLICIT_EULER,
-                 auto_substeps: bool = False, safety: float = 0.9, **_ignored) -> None:
+                 auto_substeps: bool = False, safety: float = 0.9, serial_cpu: bool = True,
+                 **_ignored) -> None:
         super().__init__(model)
+        self.serial_cpu = bool(serial_cpu)
         self.integrator = Integrator.parse(integrator)
         self._fallback = None
         if self.integrator != Integrator.SEMI_IMPLICIT_EULER:
             self._fallback = SolverParticles(model, integrator=self.integrator)
             self._fallback.guard = self.guard
-        bound = self.springs.stable_dt(model) if self.springs.spring_count else None
+        bound = model.stable_dt()
         self.max_dt = safety * bound if (auto_substeps and bound) else None
         self._scratch = None
         self._f = None
@@ -158,7 +163,7 @@ class SolverSprings(_SpringSolverBase):
         m = self.model
         sp = self.springs
         f_other = state_in.particle_f
-        if m.device.is_cuda or sp.spring_count == 0:
+        if m.device.is_cuda or sp.spring_count == 0 or not self.serial_cpu:
             has_other = 1 if self.others else 0
             if has_other:
                 self._call(seq, lambda: self._eval_others(state_in))
