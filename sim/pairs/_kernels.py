@@ -1,15 +1,18 @@
 """Kernels of the pair forces, generated around a :class:`~sim.pairs.laws.PairLaw`.
 
-Every law gets one Warp module per (law, fast_math) holding four kernels that share the
-law's ``@wp.func``:
+Every law gets one Warp module per (law, fast_math, tile shape) holding the kernels that
+share the law's ``@wp.func``:
 
 * ``direct``: the straightforward O(n^2) kernel, one thread per particle looping over all
   others (the oracle every other method is tested against);
 * ``tiled``: the same sum over shared-memory tiles (``wp.tile_load(storage="shared")``),
   each thread accumulating ``ilp`` bodies so one tile element read from shared memory
-  feeds ``ilp`` interactions; the inner loop is fully unrolled on CUDA;
+  (one 16-byte ``ld.shared.v4``) feeds ``ilp`` interactions; the inner loop is fully
+  unrolled on CUDA; the j-range may be split over several blocks (``reduce_partials``
+  adds the partial sums in chunk order);
 * ``grid``: the cutoff sum over a :class:`~sim.pairs.neighbors.NeighborGrid` query, O(n);
-* ``energy``: per-particle half sums of the pair potential, float64 (diagnostics).
+* ``energy`` / ``energy_grid``: per-particle half sums of the pair potential, float64
+  (diagnostics).
 
 Positions and strengths travel packed as ``wp.vec4(x, y, z, s)`` (one 16-byte load per
 body; s = 0 for dead particles), written by :func:`pack_bodies` each evaluation.

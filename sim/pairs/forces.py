@@ -214,6 +214,7 @@ class Gravitation(PairForce):
 
     Examples:
         >>> import sim
+        >>> sim.init()
         >>> b = sim.ModelBuilder(gravity=(0.0, 0.0, 0.0))
         >>> _ = b.add_particles([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]], masses=1.0)
         >>> g = b.add_force(sim.Gravitation(G=1.0))

@@ -60,7 +60,8 @@ class NeighborGrid:
             false candidates, never a wrong answer.
 
     Examples:
-        >>> import numpy as np, warp as wp
+        >>> import numpy as np, warp as wp, sim
+        >>> sim.init()
         >>> from sim.pairs.neighbors import NeighborGrid
         >>> x = wp.array(np.zeros((4, 3), np.float32), dtype=wp.vec3, device="cpu")
         >>> g = NeighborGrid("cpu", dims=(8, 8, 8))
