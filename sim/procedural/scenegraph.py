@@ -263,25 +263,20 @@ class SceneGraph:
         if not hasattr(self, "_T") or self._T.shape[0] != self.node_count:
             self._pack()
         world = np.zeros((self.node_count, 4, 4))
-        roots = self.roots
-        if not roots:
-            return world
-        # visiting a node pushes its right sibling (same parent matrix) and then its
-        # first child (this node's matrix), so children are handled before siblings
-        stack: list[tuple[int, np.ndarray]] = [(roots[0], np.eye(4))]
-        extra_roots = roots[1:]
-        while stack:
-            node, above = stack.pop()
-            w = above @ self.local_matrix(node)
-            world[node] = w
-            sib = self.next_sibling[node]
-            if sib >= 0:
-                stack.append((sib, above))
-            kid = self.first_child[node]
-            if kid >= 0:
-                stack.append((kid, w))
-            if not stack and extra_roots:
-                stack.append((extra_roots.pop(0), np.eye(4)))
+        for root in self.roots:
+            # visiting a node pushes its right sibling (same parent matrix) and then its
+            # first child (this node's matrix), so a subtree is finished before a sibling
+            stack: list[tuple[int, np.ndarray]] = [(root, np.eye(4))]
+            while stack:
+                node, above = stack.pop()
+                w = above @ self.local_matrix(node)
+                world[node] = w
+                sib = self.next_sibling[node]
+                if sib >= 0:
+                    stack.append((sib, above))
+                kid = self.first_child[node]
+                if kid >= 0:
+                    stack.append((kid, w))
         return world
 
     # -- the fast path: Warp kernels over the flattened tree ---------------------------
