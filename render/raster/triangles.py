@@ -14,6 +14,7 @@ import numpy as np
 import warp as wp
 
 from . import _pipeline as K
+from . import _visibility as V
 from ._blend import blend_sort_keys
 from ._shading import SurfaceMaterial, make_material
 from ._texture import TextureBinder, vertex_extras
@@ -201,6 +202,7 @@ class TrianglePipeline:
     def _bin(self, painter: bool) -> None:
         P, dev, nc = self.pool, self.device, self.clipped
         self.pairs = 0
+        self._key_mode = None
         if nc == 0:
             return
         order = P.get("order", 2 * nc, wp.int32)
@@ -220,6 +222,19 @@ class TrianglePipeline:
                 self._iota = wp.array(np.arange(order.shape[0], dtype=np.int32), device=dev)
                 self._iota_n = order.shape[0]
             order = self._iota
+        self.order = order
+        self._key_mode = {int(DepthFunc.LESS): int(V.KEY_LESS),
+                          int(DepthFunc.LEQUAL): int(V.KEY_LEQUAL),
+                          int(DepthFunc.ALWAYS): int(V.KEY_LAST)}.get(self._depth_func)
+        if self._key_mode is not None:
+            # order-free visibility: small opaque triangles skip binning (rasterize_small)
+            if order is getattr(self, "_iota", None):
+                self.rank = order
+            else:
+                self.rank = P.get("rank", nc, wp.int32)
+                wp.launch(V.invert_order, dim=nc, inputs=[order], outputs=[self.rank], device=dev)
+            wp.launch(V.mark_small, dim=nc, inputs=[self.bbox, self.flags], outputs=[self.flags],
+                      device=dev)
         counts, offs = P.get("tile_counts", nc, wp.int32), P.get("tile_offsets", nc, wp.int32)
         wp.launch(K.count_tiles, dim=nc, inputs=[order, self.bbox, self.flags],
                   outputs=[counts], device=dev)
@@ -245,6 +260,20 @@ class TrianglePipeline:
 
     def _rasterize(self, fb, depth_func: DepthFunc, painter: bool) -> None:
         self.vis.fill_(-1)
+        if self.clipped == 0:
+            return
+        if self._key_mode is not None:
+            fb.key.fill_(V.KEY_NONE)
+            wp.launch(V.rasterize_small, dim=self.clipped,
+                      inputs=[self.bbox, self.flags, self.sx, self.sy, self.sz, self.inv_area,
+                              self.rank, self._key_mode], outputs=[fb.key], device=self.device)
+            tiles = self.tile_tris if self.pairs else self.tile_start
+            wp.launch(V.rasterize_tiles_keyed, dim=self.tile_count * int(K.TILE) ** 2,
+                      inputs=[self.tile_start, self.tile_end, tiles, self.tiles_x,
+                              self.width, self.height, self.sx, self.sy, self.sz, self.inv_area,
+                              self.flags, self.rank, self.order, self._key_mode, fb.key],
+                      outputs=[fb.depth, self.vis], device=self.device)
+            return
         if self.pairs == 0:
             return
         func = self._depth_func
@@ -265,7 +294,7 @@ class TrianglePipeline:
         return s
 
     def _shade(self, fb) -> None:
-        if self.pairs == 0:
+        if self.clipped == 0:
             return
         eye, ortho, view_dir, lights = self._cam
         wp.launch(K.shade_fragments, dim=(self.height, self.width),
