@@ -585,3 +585,68 @@ def test_validate_command_line(written, capsys):
     path, _ = written
     assert main([str(path)]) == 0
     assert "0 errors" in capsys.readouterr().out
+
+
+def test_kinema_textures_baked_copied_and_bump_as_normal_map(tmp_path):
+    from render import textures as T
+    from render.io import read_image, write_png
+
+    chk = T.checker(8, squares=2, color0=(0.5, 0.2, 0.1), color1=(0.0, 0.0, 0.0),
+                    wrap_s="clamp_to_edge")
+    src = tmp_path / "assets" / "planet.png"
+    src.parent.mkdir()
+    write_png(src, np.full((4, 4, 3), 200, np.uint8))
+    planet = T.load_texture(src)
+    bump = T.bricks(16)
+    mats = {"default": Material("default"),
+            "floor": Material("floor", textures={"diffuse": chk},
+                              params={"uv_scale": (2.0, 3.0), "uv_offset": (0.25, 0.5)}),
+            "planet": Material("planet", textures={"diffuse": planet}),
+            "bricks": Material("bricks", textures={"height": bump}, params={"bump_scale": 0.5})}
+    out = tmp_path / "out"
+    w = UsdWriter(out / "tex.usda", fps=24)
+    mesh = box_mesh("floor_mesh", material="floor")
+    w.write(make_frame(0, meshes=[mesh], mats=mats))
+    w.close()
+    stage = Usd.Stage.Open(str(out / "tex.usda"))
+    assert validate(stage).errors == [], str(validate(stage))
+
+    def texture(mat, inp):
+        sh = UsdShade.Shader(stage.GetPrimAtPath(f"/World/Looks/{mat}/PreviewSurface"))
+        return UsdShade.Shader(sh.GetInput(inp).GetConnectedSources()[0][0].source.GetPrim())
+
+    # procedural texture: baked beside the USD file, sRGB-encoded, wrap mapped
+    tx = texture("floor", "diffuseColor")
+    rel = tx.GetInput("file").Get().path
+    assert rel.startswith("./tex_textures/")
+    png = read_image(out / rel)
+    np.testing.assert_allclose(png[0, 0, :3] / 255.0, T.linear_to_srgb(chk.data[0, 0, :3]),
+                               atol=1 / 255)
+    assert tx.GetInput("sourceColorSpace").Get() == "sRGB"
+    assert tx.GetInput("wrapS").Get() == "clamp" and tx.GetInput("wrapT").Get() == "repeat"
+    # uv transform: Kinema uv' = uv * s + o with v down; USD t = 1 - v
+    st_src = tx.GetInput("st").GetConnectedSources()[0][0].source
+    xf = UsdShade.Shader(st_src.GetPrim())
+    assert xf.GetIdAttr().Get() == "UsdTransform2d"
+    assert tuple(xf.GetInput("scale").Get()) == (2.0, 3.0)
+    np.testing.assert_allclose(tuple(xf.GetInput("translation").Get()), (0.25, 1 - 3 - 0.5))
+    uv = mesh.uvs.numpy()
+    st = np.array(UsdGeom.PrimvarsAPI(stage.GetPrimAtPath("/World/floor_mesh"))
+                  .GetPrimvar("st").Get())
+    np.testing.assert_allclose(st, np.stack([uv[:, 0], 1 - uv[:, 1]], 1))
+    # the oracle for one point: Kinema's texel row/col == USD's (t flipped back)
+    u, v = 0.3, 0.15
+    ku, kv = u * 2 + 0.25, v * 3 + 0.5
+    su, sv = u * 2 + 0.25, (1 - v) * 3 + (1 - 3 - 0.5)
+    assert (su, 1 - sv) == pytest.approx((ku, kv))
+    # file texture: copied beside the USD file (the output folder is self-contained)
+    rel = texture("planet", "diffuseColor").GetInput("file").Get().path
+    assert rel == "./tex_textures/planet_diffuse.png"
+    assert (out / rel).read_bytes() == src.read_bytes()
+    # bump map: exported as the equivalent tangent-space normal map, raw, scale/bias
+    nt = texture("bricks", "normal")
+    assert nt.GetInput("sourceColorSpace").Get() == "raw"
+    assert tuple(nt.GetInput("bias").Get()) == (-1, -1, -1, 0)
+    nrm = read_image(out / nt.GetInput("file").Get().path)[:, :, :3] / 255.0
+    want = T.height_to_normal(bump, 0.5).data[:, :, :3]
+    np.testing.assert_allclose(nrm, want, atol=1 / 255 + 1e-9)

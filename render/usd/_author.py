@@ -169,64 +169,95 @@ class StageAuthor:
         self._materials[name] = path
         return path
 
+    _SLOTS = {  # Kinema slot -> (UsdPreviewSurface input, its type, texture output, type)
+        "diffuse": ("diffuseColor", _T.Color3f, "rgb", _T.Float3),
+        "normal": ("normal", _T.Normal3f, "rgb", _T.Float3),
+        "emission": ("emissiveColor", _T.Color3f, "rgb", _T.Float3),
+        "roughness": ("roughness", _T.Float, "r", _T.Float),
+        "opacity": ("opacity", _T.Float, "a", _T.Float),
+    }
+    _WRAP = {"repeat": "repeat", "mirrored_repeat": "mirror", "clamp_to_edge": "clamp",
+             "clamp_to_border": "black"}
+
     def _textures(self, path: str, name: str, mat, shader) -> None:
-        slots = {"diffuse": ("diffuseColor", "rgb", _T.Float3),
-                 "normal": ("normal", "rgb", _T.Float3),
-                 "emission": ("emissiveColor", "rgb", _T.Float3),
-                 "roughness": ("roughness", "r", _T.Float),
-                 "opacity": ("opacity", "a", _T.Float)}
+        textures = dict(getattr(mat, "textures", None) or {})
+        params = getattr(mat, "params", None) or {}
+        if "height" in textures and "normal" not in textures:
+            # UsdPreviewSurface has no bump input: the same bump as a tangent-space normal map
+            normal = C.height_as_normal_map(textures["height"], params.get("bump_scale", 1.0))
+            if normal is not None:
+                textures["normal"] = normal
         reader = None
-        for slot, tex in (getattr(mat, "textures", None) or {}).items():
-            if slot not in slots:
-                continue  # height / environment maps have no UsdPreviewSurface input
-            file, image = C.texture_source(tex)
-            if file is None and image is None:
+        for slot, tex in textures.items():
+            if slot not in self._SLOTS:
+                continue  # height (converted above) / environment: no UsdPreviewSurface input
+            src = self._texture_file(name, slot, tex)
+            if src is None:
                 continue
-            if file is None:  # procedural texture: bake a PNG beside the USD file
-                file = self._bake(name, slot, image)
-            else:
-                file = Path(file)
-                if not file.is_absolute():
-                    file = (self.dir / file).resolve() if (self.dir / file).exists() else file
-            rel = os.path.relpath(file, self.dir) if Path(file).is_absolute() else str(file)
-            rel = rel.replace(os.sep, "/")
-            if not rel.startswith((".", "/")):
-                rel = "./" + rel
+            rel, colorspace, wrap_s, wrap_t = src
             if reader is None:
                 reader = UsdShade.Shader.Define(self.stage, f"{path}/stReader")
                 reader.CreateIdAttr("UsdPrimvarReader_float2")
                 reader.CreateInput("varname", _T.String).Set("st")
+                st_out = (reader.ConnectableAPI(), "result")
+                scale, offset = C.uv_transform(params)
+                if scale != (1.0, 1.0) or offset != (0.0, 0.0):  # (offset: in st space)
+                    xf = UsdShade.Shader.Define(self.stage, f"{path}/stTransform")
+                    xf.CreateIdAttr("UsdTransform2d")
+                    xf.CreateInput("in", _T.Float2).ConnectToSource(*st_out)
+                    xf.CreateInput("scale", _T.Float2).Set(Gf.Vec2f(*scale))
+                    xf.CreateInput("translation", _T.Float2).Set(Gf.Vec2f(*offset))
+                    xf.CreateOutput("result", _T.Float2)
+                    st_out = (xf.ConnectableAPI(), "result")
+                else:
+                    reader.CreateOutput("result", _T.Float2)
             tx = UsdShade.Shader.Define(self.stage, f"{path}/{slot}Texture")
             tx.CreateIdAttr("UsdUVTexture")
             tx.CreateInput("file", _T.Asset).Set(Sdf.AssetPath(rel))
-            tx.CreateInput("st", _T.Float2).ConnectToSource(reader.ConnectableAPI(), "result")
-            tx.CreateInput("wrapS", _T.Token).Set("repeat")
-            tx.CreateInput("wrapT", _T.Token).Set("repeat")
-            inp, out, otype = slots[slot]
-            if slot == "normal":  # tangent-space normals stored as 0..1 colors
-                tx.CreateInput("sourceColorSpace", _T.Token).Set("raw")
+            tx.CreateInput("st", _T.Float2).ConnectToSource(*st_out)
+            tx.CreateInput("wrapS", _T.Token).Set(self._WRAP.get(wrap_s, "repeat"))
+            tx.CreateInput("wrapT", _T.Token).Set(self._WRAP.get(wrap_t, "repeat"))
+            tx.CreateInput("sourceColorSpace", _T.Token).Set(colorspace)
+            if slot == "normal":  # tangent-space normals stored as (n + 1) / 2
                 tx.CreateInput("scale", _T.Float4).Set(Gf.Vec4f(2, 2, 2, 1))
                 tx.CreateInput("bias", _T.Float4).Set(Gf.Vec4f(-1, -1, -1, 0))
-            elif slot in ("roughness", "opacity"):
-                tx.CreateInput("sourceColorSpace", _T.Token).Set("raw")
-            else:
-                tx.CreateInput("sourceColorSpace", _T.Token).Set("sRGB")
+            inp, itype, out, otype = self._SLOTS[slot]
             tx.CreateOutput(out, otype)
-            shader.GetInput(inp) or shader.CreateInput(inp, otype)
-            (shader.GetInput(inp) or shader.CreateInput(inp, otype)).ConnectToSource(
+            (shader.GetInput(inp) or shader.CreateInput(inp, itype)).ConnectToSource(
                 tx.ConnectableAPI(), out)
 
-    def _bake(self, name: str, slot: str, image: np.ndarray) -> Path:
-        from ..io import write_png
+    def _texture_file(self, name: str, slot: str, tex):
+        """(relative path, sourceColorSpace, wrap_s, wrap_t) of a texture, its file copied
+        or baked into ``<stem>_textures/`` beside the USD file (so the output folder is
+        self-contained and moves as one); None if it has no image."""
+        import shutil
 
-        img = np.asarray(image)
-        if img.ndim == 2:
-            img = img[:, :, None].repeat(3, axis=2)
-        if img.dtype != np.uint8:  # linear floats in [0, 1]
-            img = (np.clip(img, 0, 1) * 255 + 0.5).astype(np.uint8)
-        out = self.dir / f"{self.stem}_textures" / f"{C.prim_name(name)}_{slot}.png"
-        out.parent.mkdir(parents=True, exist_ok=True)
-        return write_png(out, img[:, :, :4] if img.shape[2] >= 3 else img[:, :, :1].repeat(3, 2))
+        file, image, colorspace = C.texture_source(tex)
+        if file is None and image is None:
+            return None
+        folder = self.dir / f"{self.stem}_textures"
+        folder.mkdir(parents=True, exist_ok=True)
+        base = f"{C.prim_name(name)}_{slot}"
+        raw_slot = slot in ("normal", "roughness", "opacity")
+        if colorspace is None:
+            colorspace = "linear" if raw_slot else "srgb"
+        if file is not None and Path(file).suffix.lower() in (".png", ".jpg", ".jpeg", ".exr"):
+            src = Path(file) if Path(file).is_absolute() else (self.dir / file)
+            if not src.is_file():
+                raise FileNotFoundError(f"material '{name}': texture file {file} not found")
+            out = folder / (base + src.suffix.lower())
+            if src.resolve() != out.resolve():
+                shutil.copyfile(src, out)
+        else:
+            if image is None:
+                from ..textures import read_image_float
+
+                image = read_image_float(file)
+            out = C.bake_png(image, folder / f"{base}.png", srgb=colorspace == "srgb")
+        rel = "./" + os.path.relpath(out, self.dir).replace(os.sep, "/")
+        wrap_s = getattr(tex, "wrap_s", "repeat")
+        wrap_t = getattr(tex, "wrap_t", "repeat")
+        return rel, "sRGB" if colorspace == "srgb" else "raw", wrap_s, wrap_t
 
     def camera(self, cam, t: int) -> None:
         p = C.camera_params(cam, self.aspect)

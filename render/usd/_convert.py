@@ -216,6 +216,8 @@ def mesh_arrays(m: MeshDrawable, *, geometry: bool = True) -> dict[str, np.ndarr
             a = _np(getattr(m, key))
             if a is not None:
                 out[key] = _copy(a, np.float32).reshape(-1, 2 if key == "uvs" else 3)
+        if "uvs" in out:  # Kinema: v = 0 is the image's top row; USD st: t = 0 is the bottom
+            out["uvs"][:, 1] = 1.0 - out["uvs"][:, 1]
     if m.instances is not None:
         out["instances"] = _copy(_np(m.instances), np.float64).reshape(-1, 4, 4)
     return out
@@ -311,25 +313,72 @@ def material_params(mat: Material) -> dict:
     }
 
 
-def texture_source(tex) -> tuple[str | None, np.ndarray | None]:
-    """(file path, image array) of a texture description; one of them is None.
+def texture_source(tex) -> tuple[str | None, np.ndarray | None, str | None]:
+    """(file path, image array, colorspace) of a texture description.
 
-    Accepts a path, an (H, W, C) array, or an object with ``path`` / ``file`` /
-    ``filename`` or ``image`` / ``data`` / ``pixels`` attributes (or dict keys).
+    Accepts a ``render.textures.Texture`` (its ``path`` if the file exists, else its linear
+    ``data``; its ``colorspace``), a path, an (H, W, C) array, or an object / dict with
+    ``path`` / ``file`` / ``filename`` or ``image`` / ``data`` / ``pixels``. Colorspace is
+    "srgb", "linear" or None (unknown: decided by the slot).
     """
     import os
 
     if isinstance(tex, (str, os.PathLike)):
-        return os.fspath(tex), None
+        return os.fspath(tex), None, None
     if isinstance(tex, np.ndarray) or hasattr(tex, "numpy"):
-        return None, _np(tex)
+        return None, _np(tex), None
     get = tex.get if isinstance(tex, dict) else (lambda k, d=None: getattr(tex, k, d))
+    colorspace = get("colorspace", None)
     for k in ("path", "file", "filename"):
         v = get(k, None)
-        if v is not None:
-            return os.fspath(v), None
-    for k in ("image", "data", "pixels"):
+        if v is not None and os.path.isfile(os.fspath(v)):
+            return os.fspath(v), None, colorspace
+    for k in ("data", "image", "pixels"):
         v = get(k, None)
         if v is not None:
-            return None, _np(v)
-    return None, None
+            return None, _np(v), colorspace
+    return None, None, colorspace
+
+
+def bake_png(image: np.ndarray, path, *, srgb: bool):
+    """Write an image to PNG. Float images are linear in [0, 1] (sRGB-encoded on write for
+    color textures); uint8 images are written as they are."""
+    from ..io import write_png
+
+    img = np.asarray(image)
+    if img.ndim == 2:
+        img = img[:, :, None]
+    if img.shape[2] == 1:
+        img = np.repeat(img, 3, axis=2)
+    if img.dtype != np.uint8:
+        f = np.clip(np.asarray(img, np.float64), 0.0, 1.0)
+        if srgb:
+            rgb = f[:, :, :3]
+            f[:, :, :3] = np.where(rgb <= 0.0031308, 12.92 * rgb,
+                                   1.055 * np.power(rgb, 1 / 2.4) - 0.055)
+        img = np.round(f * 255.0).astype(np.uint8)
+    if img.shape[2] == 4 and np.all(img[:, :, 3] == 255):
+        img = img[:, :, :3]
+    return write_png(path, np.ascontiguousarray(img[:, :, :4]))
+
+
+def height_as_normal_map(height, scale: float):
+    """A ``render.textures`` height texture as a tangent-space normal map (same bump)."""
+    if not hasattr(height, "data") or not hasattr(height, "wrap_s"):
+        return None
+    from ..textures import height_to_normal
+
+    return height_to_normal(height, float(scale))
+
+
+def uv_transform(params: dict) -> tuple[tuple[float, float], tuple[float, float]]:
+    """UsdTransform2d (scale, translation) of the material's uv' = uv * uv_scale + uv_offset.
+
+    The exported st has t = 1 - v (see :func:`mesh_arrays`), so t' = 1 - v' becomes
+    t * s_v + (1 - s_v - o_v).
+    """
+    sc = params.get("uv_scale", 1.0)
+    off = params.get("uv_offset", (0.0, 0.0))
+    sc = (float(sc), float(sc)) if np.ndim(sc) == 0 else tuple(float(v) for v in sc)
+    off = (float(off), float(off)) if np.ndim(off) == 0 else tuple(float(v) for v in off)
+    return sc, (off[0], 1.0 - sc[1] - off[1])
