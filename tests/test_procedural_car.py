@@ -78,3 +78,20 @@ def test_car_scene_frame_has_hierarchy_and_instanced_wheels(run_scene):
         assert np.linalg.norm(_contact_velocity(g, rig, node, t)) < 0.04
     cam = f.camera
     assert np.linalg.norm(np.subtract(cam.target, cam.eye)) > 0  # the camera node is used
+
+
+def test_follow_camera_rides_behind_the_chassis(tmp_path):
+    import render
+
+    p = tmp_path / "c.toml"
+    p.write_text("version = 1\n[car]\nfollow_camera = true\ncamera_offset = [-6.0, 2.0, 0.0]\n"
+                 "draw_path = false\n")
+    shot = render.load(p, device="cpu")
+    shot.simulator.run(3)
+    g, rig = shot.extras["procedural_graph"], shot.extras["procedural_car"]
+    W = g._world_of(rig.chassis)
+    cam = shot.frame().camera
+    np.testing.assert_allclose(cam.eye, (W @ [-6.0, 2.0, 0.0, 1.0])[:3], atol=1e-9)
+    d = np.subtract(cam.target, cam.eye)
+    to_car = W[:3, 3] - np.asarray(cam.eye)
+    np.testing.assert_allclose(d, to_car / np.linalg.norm(to_car), atol=1e-9)
