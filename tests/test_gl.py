@@ -189,22 +189,36 @@ def test_geometry_upload_falls_back_to_copy_on_cpu(gl_ctx):
 
 
 def test_blend_factors_map_to_gl_constants():
-    moderngl = pytest.importorskip("moderngl")  # a dependency; importorskip only for the name
+    import moderngl
+
     over = Material(blend=("SRC_ALPHA", "ONE_MINUS_SRC_ALPHA"))
-    assert gl_blend(over) == ((moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA), moderngl.FUNC_ADD)
-    premult = Material(blend=("ONE", "ONE_MINUS_SRC_ALPHA"))
-    assert gl_blend(premult)[0] == (moderngl.ONE, moderngl.ONE_MINUS_SRC_ALPHA)
+    st = gl_blend(over)
+    assert st.func == (moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA) * 2  # glBlendFunc
+    assert st.equation == (moderngl.FUNC_ADD, moderngl.FUNC_ADD) and not st.premultiplied
+    premult = Material(blend=("ONE", "ONE_MINUS_SRC_ALPHA"),
+                       params={"blend_alpha": ("ONE", "ONE_MINUS_SRC_ALPHA"),
+                               "premultiplied": True})
+    assert gl_blend(premult).func[:2] == (moderngl.ONE, moderngl.ONE_MINUS_SRC_ALPHA)
+    assert gl_blend(premult).premultiplied
     # moderngl's PREMULTIPLIED_ALPHA preset is additive (SRC_ALPHA, ONE): never used for it
     assert moderngl.PREMULTIPLIED_ALPHA == (moderngl.SRC_ALPHA, moderngl.ONE)
-    assert gl_blend(premult)[0] != moderngl.PREMULTIPLIED_ALPHA
+    assert gl_blend(premult).func[:2] != moderngl.PREMULTIPLIED_ALPHA
+    sep = Material(blend=("SRC_ALPHA", "ONE_MINUS_SRC_ALPHA"), blend_equation="add",
+                   params={"blend_alpha": ("ONE", "ZERO"), "blend_equation_alpha": "max",
+                           "blend_color": (0.1, 0.2, 0.3, 0.4)})
+    st = gl_blend(sep)
+    assert st.func == (moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA, moderngl.ONE, moderngl.ZERO)
+    assert st.equation == (moderngl.FUNC_ADD, moderngl.MAX) and st.color == (0.1, 0.2, 0.3, 0.4)
     for name, value in BLEND_FACTORS.items():
-        assert getattr(moderngl, name) == value
+        assert getattr(moderngl, name, value) == value  # moderngl lacks the CONSTANT_* names
+    assert BLEND_FACTORS["CONSTANT_COLOR"] == 0x8001 and BLEND_FACTORS["SRC_ALPHA_SATURATE"] == 0x0308
     assert BLEND_EQUATIONS["max"] == moderngl.MAX and BLEND_EQUATIONS["min"] == moderngl.MIN
     assert gl_blend(Material()) is None
+    assert gl_blend(Material(blend=("SRC_ALPHA", "ONE"))).additive
     with pytest.raises(ValueError, match="software-only"):
         gl_blend(Material(blend=("ONE", "ONE"), blend_equation="xor"))
-    with pytest.raises(ValueError, match="unknown blend factor"):
-        gl_blend(Material(blend=("ONE", "HALF")))
+    with pytest.raises(ValueError, match="unknown source blend factor"):
+        gl_blend(Material(blend=("HALF", "ONE")))
 
 
 def test_runner_makes_gl_renderer():

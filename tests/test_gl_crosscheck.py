@@ -209,3 +209,61 @@ def test_forest_differs_by_depth_ties_only(gl_ctx, near, agrees):
     cov_a = (a[..., :3] != a[0, 0, :3]).any(-1)
     cov_b = (b[..., :3] != b[0, 0, :3]).any(-1)
     assert np.mean(cov_a != cov_b) < 0.002  # same coverage: only the visible surface differs
+
+
+BLEND_CASES = {
+    "separate-alpha": dict(blend=("SRC_ALPHA", "ONE_MINUS_SRC_ALPHA"),
+                           params={"blend_alpha": ("ONE", "ONE_MINUS_SRC_ALPHA")}),
+    "premultiplied": dict(blend=("ONE", "ONE_MINUS_SRC_ALPHA"),
+                          params={"blend_alpha": ("ONE", "ONE_MINUS_SRC_ALPHA"),
+                                  "premultiplied": True}),
+    "constant-color": dict(blend=("CONSTANT_COLOR", "ONE_MINUS_CONSTANT_COLOR"),
+                           params={"blend_color": (0.3, 0.6, 0.2, 0.5)}),
+    "constant-alpha": dict(blend=("CONSTANT_ALPHA", "ONE_MINUS_CONSTANT_ALPHA"),
+                           params={"blend_color": (0.0, 0.0, 0.0, 0.3)}),
+    "saturate": dict(blend=("SRC_ALPHA_SATURATE", "ONE")),
+    "reverse-subtract": dict(blend=("ONE", "ONE"), blend_equation="reverse_subtract"),
+    "alpha-max": dict(blend=("SRC_ALPHA", "ONE_MINUS_SRC_ALPHA"),
+                      params={"blend_equation_alpha": "max"}),
+}
+
+
+@pytest.mark.parametrize("case", list(BLEND_CASES))
+def test_blend_state_software_vs_gl(gl_ctx, case):
+    """glBlendFuncSeparate / glBlendEquationSeparate / glBlendColor / premultiplied output
+    against the software blend stage, one pane over lit meshes (RGB and alpha compared)."""
+    kw = BLEND_CASES[case]
+    fr = mesh_frame(Shading.PHONG, Reflection.BLINN_PHONG, LIGHTS["directional"])
+    fr.materials["glass"] = Material("glass", kd=(0.2, 0.4, 0.9), ks=(0.5, 0.5, 0.5), alpha=0.4,
+                                     shading=Shading.PHONG, cull_backfaces=False,
+                                     blend_equation=kw.get("blend_equation", "add"),
+                                     blend=kw["blend"], params=dict(kw.get("params", {})))
+    quad = np.array([[1, 0, 0, 0], [0, 0, -1, 0], [0, 1, 0, 0], [0, 0, 0, 1]], np.float32)
+    fr.meshes.append(primitives.mesh_drawable("pane", primitives.plane(1.4), material="glass",
+                                              world=translate(0.1, 0.6, 0.7) @ quad))
+    a, b = check(fr, gl_ctx)
+    assert np.abs(a[..., 3].astype(int) - b[..., 3]).max() <= 1  # alpha channel too
+
+
+@pytest.mark.parametrize("src", ["SRC_ALPHA", "ONE", "CONSTANT_COLOR"])
+def test_additive_particles_software_vs_gl(gl_ctx, src):
+    """Additive sparks (dst factor ONE) over meshes and opaque particles: depth-tested, no
+    depth write, summed (software: fixed point; GL: float blending, order-dependent only in
+    the last bits)."""
+    fr = mesh_frame(Shading.PHONG, Reflection.BLINN_PHONG, LIGHTS["point"])
+    rng = np.random.default_rng(5)
+    n = 60
+    pos = rng.uniform([-1.2, 0.0, -1.0], [1.2, 1.4, 1.0], (n, 3)).astype(np.float32)
+    fr.materials["spark"] = Material("spark", ka=(0, 0, 0), kd=(0.3, 0.3, 0.3), ks=(0, 0, 0),
+                                     emission=(0.05, 0.02, 0.0), shading=Shading.UNLIT,
+                                     alpha=0.6, blend=(src, "ONE"),
+                                     params={"blend_color": (0.5, 0.25, 1.0, 1.0)})
+    fr.points = [PointSetDrawable(
+        "sparks", wp.array(pos, dtype=wp.vec3),
+        wp.array(rng.uniform(0.08, 0.2, n).astype(np.float32)),
+        wp.array(rng.uniform(0.1, 0.5, (n, 3)).astype(np.float32), dtype=wp.vec3),
+        opacity=wp.array(rng.uniform(0.2, 1.0, n).astype(np.float32)), material="spark")]
+    a, b = check(fr, gl_ctx)
+    plain = Rasterizer(W, H, samples=SAMPLES).render(
+        mesh_frame(Shading.PHONG, Reflection.BLINN_PHONG, LIGHTS["point"]))
+    assert (a[..., :3].astype(int) - plain[..., :3] > 8).any(-1).mean() > 0.05  # sparks added

@@ -99,6 +99,7 @@ in vec3 in_center;          // per instance
 in float in_radius;
 in vec3 in_color;
 in int in_alive;
+in float in_opacity;
 uniform mat4 vp;
 uniform float radius_scale;  // pixels per metre at unit clip w
 uniform vec2 size;           // sample-resolution width, height
@@ -109,8 +110,9 @@ uniform vec3 view_dir;
 flat out vec3 v_center;
 flat out float v_radius;
 flat out vec3 v_color;
+flat out float v_opacity;
 void main() {
-    v_center = in_center; v_radius = in_radius; v_color = in_color;
+    v_center = in_center; v_radius = in_radius; v_color = in_color; v_opacity = in_opacity;
     vec4 clip = vp * vec4(in_center, 1.0);
     float w = clip.w;
     if (in_alive == 0 || w <= 0.0) { gl_Position = vec4(2.0, 2.0, 2.0, 1.0); return; }
@@ -146,6 +148,11 @@ uniform vec2 size;
 flat in vec3 v_center;
 flat in float v_radius;
 flat in vec3 v_color;
+flat in float v_opacity;
+uniform int additive;     // 1: additive pass (blend ONE, ONE; no depth write)
+uniform int unlit;        // additive unlit sparks: color + emission
+uniform int src_factor;   // additive source factor: 0 zero 1 one 2 alpha 3 const color 4 const alpha
+uniform vec4 blend_const;
 out vec4 f_color;
 
 float ray_sphere(vec3 o, vec3 d, vec3 c, float r) {
@@ -178,7 +185,18 @@ void main() {
     if (z < 0.0) discard;
     gl_FragDepth = z;
     vec3 n = normalize(p - v_center);
-    f_color = vec4(shade(p, n, view_vector(p), v_color), 1.0);
+    vec3 rgb = shade(p, n, view_vector(p), v_color);
+    if (additive != 0) {
+        if (unlit != 0) rgb = v_color + m_emission;
+        vec3 fs = vec3(1.0);
+        if (src_factor == 0) discard;
+        if (src_factor == 2) fs = vec3(m_alpha * v_opacity);
+        if (src_factor == 3) fs = blend_const.rgb;
+        if (src_factor == 4) fs = vec3(blend_const.a);
+        f_color = vec4(clamp(rgb * fs, 0.0, 64.0), 0.0);
+        return;
+    }
+    f_color = vec4(rgb, 1.0);
 }
 """
 
@@ -249,6 +267,7 @@ MESH_FS = HEADER + LIGHTING + """
 uniform int shading;
 uniform int two_sided;
 uniform int blended;
+uniform int premultiplied;  // fragments leave as (alpha rgb, alpha)
 in vec3 v_position;
 in vec3 v_normal;
 in vec3 v_color;
@@ -265,6 +284,7 @@ void main() {
     } else if (shading == 0 && two_sided != 0 && !gl_FrontFacing) {
         rgb = v_flat_back;
     }
+    if (blended != 0 && premultiplied != 0) rgb *= m_alpha;
     f_color = vec4(rgb, blended != 0 ? m_alpha : 1.0);  // opaque surfaces store alpha 1
 }
 """

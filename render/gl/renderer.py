@@ -9,6 +9,8 @@ target. Readback flips GL's bottom-up rows so row 0 is on top.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import warp as wp
 
@@ -27,6 +29,9 @@ BLEND_FACTORS = {
     "SRC_ALPHA": 0x0302, "ONE_MINUS_SRC_ALPHA": 0x0303,
     "DST_ALPHA": 0x0304, "ONE_MINUS_DST_ALPHA": 0x0305,
     "DST_COLOR": 0x0306, "ONE_MINUS_DST_COLOR": 0x0307,
+    "SRC_ALPHA_SATURATE": 0x0308,
+    "CONSTANT_COLOR": 0x8001, "ONE_MINUS_CONSTANT_COLOR": 0x8002,
+    "CONSTANT_ALPHA": 0x8003, "ONE_MINUS_CONSTANT_ALPHA": 0x8004,
 }
 BLEND_EQUATIONS = {
     "add": 0x8006, "subtract": 0x800A, "reverse_subtract": 0x800B, "min": 0x8007, "max": 0x8008,
@@ -34,29 +39,100 @@ BLEND_EQUATIONS = {
 # moderngl's enable flags (its own bits, not GL enums)
 _BLEND, _DEPTH_TEST, _CULL_FACE = 1, 2, 4
 SOFTWARE_ONLY_MODES = ("xor",)  # glLogicOp has no moderngl setter
+_CONSTANT_FACTORS = {0x8001, 0x8002, 0x8003, 0x8004}
 
 
-def gl_blend(material: Material) -> tuple[tuple[int, int], int] | None:
-    """((src, dst), equation) GL constants of ``material.blend``, or None when opaque.
+@dataclass(frozen=True)
+class BlendState:
+    """GL blend state of a material: glBlendFuncSeparate factors, glBlendEquationSeparate
+    equations, glBlendColor and whether fragments leave premultiplied (alpha rgb, alpha)."""
+
+    func: tuple[int, int, int, int]  # src_rgb, dst_rgb, src_alpha, dst_alpha
+    equation: tuple[int, int]  # rgb, alpha
+    color: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    premultiplied: bool = False
+
+    @property
+    def additive(self) -> bool:
+        """Order-independent (dst factor ONE, equation add): how point sets may blend."""
+        return self.func[1] == BLEND_FACTORS["ONE"] and self.equation[0] == BLEND_EQUATIONS["add"]
+
+
+def _factor(name, material: Material, what: str) -> int:
+    key = str(name).upper().removeprefix("GL_")
+    if key not in BLEND_FACTORS:
+        raise ValueError(f"material '{material.name}': unknown {what} blend factor '{name}'; "
+                         f"expected one of {sorted(BLEND_FACTORS)}")
+    return BLEND_FACTORS[key]
+
+
+def _equation(name, material: Material, what: str) -> int:
+    eq = str(name).lower().removeprefix("func_")
+    if eq in SOFTWARE_ONLY_MODES:
+        raise ValueError(f"material '{material.name}': {what} '{eq}' is software-only "
+                         "(moderngl cannot set glLogicOp); use --renderer software")
+    if eq not in BLEND_EQUATIONS:
+        raise ValueError(f"material '{material.name}': unknown {what} '{name}'; expected "
+                         f"one of {sorted(BLEND_EQUATIONS)}")
+    return BLEND_EQUATIONS[eq]
+
+
+def gl_blend(material: Material) -> BlendState | None:
+    """The GL blend state of ``material`` (the software blend stage's fields:
+    ``blend``, ``blend_equation`` and the params ``blend_alpha``, ``blend_equation_alpha``,
+    ``blend_color``, ``premultiplied``), or None when it is opaque.
 
     Raises:
         ValueError: an unknown factor or equation, or a software-only mode (XOR).
     """
-    eq = str(material.blend_equation).lower()
-    if eq in SOFTWARE_ONLY_MODES:
-        raise ValueError(f"material '{material.name}': blend_equation '{eq}' is software-only "
-                         "(moderngl cannot set glLogicOp); use --renderer software")
+    eq = _equation(material.blend_equation, material, "blend_equation")
     if material.blend is None:
         return None
-    try:
-        src, dst = (BLEND_FACTORS[str(f).upper()] for f in material.blend)
-    except KeyError as exc:
-        raise ValueError(f"material '{material.name}': unknown blend factor {exc}; expected one "
-                         f"of {sorted(BLEND_FACTORS)}") from None
-    if eq not in BLEND_EQUATIONS:
-        raise ValueError(f"material '{material.name}': unknown blend_equation '{eq}'; expected "
-                         f"one of {sorted(BLEND_EQUATIONS)}")
-    return (src, dst), BLEND_EQUATIONS[eq]
+    p = material.params
+    src, dst = material.blend
+    sa, da = p.get("blend_alpha", None) or (src, dst)
+    func = (_factor(src, material, "source"), _factor(dst, material, "destination"),
+            _factor(sa, material, "source alpha"), _factor(da, material, "destination alpha"))
+    eq_a = _equation(p.get("blend_equation_alpha", None) or material.blend_equation, material,
+                     "blend_equation_alpha")
+    color = tuple(float(c) for c in p.get("blend_color", (0.0, 0.0, 0.0, 0.0)))
+    if len(color) != 4:
+        raise ValueError(f"material '{material.name}': blend_color needs 4 components (RGBA)")
+    return BlendState(func, (eq, eq_a), color, bool(p.get("premultiplied", False)))
+
+
+def _additive_src_code(b: BlendState) -> int:
+    """Source factor of additive points as the shader's code: 0 zero, 1 one, 2 alpha x
+    opacity, 3 constant color, 4 constant alpha (the factors the software stage accepts)."""
+    codes = {BLEND_FACTORS["ZERO"]: 0, BLEND_FACTORS["ONE"]: 1, BLEND_FACTORS["SRC_ALPHA"]: 2,
+             BLEND_FACTORS["CONSTANT_COLOR"]: 3, BLEND_FACTORS["CONSTANT_ALPHA"]: 4}
+    if b.func[0] not in codes:
+        raise ValueError("additive points take a source factor of ONE, SRC_ALPHA, "
+                         "CONSTANT_COLOR, CONSTANT_ALPHA or ZERO")
+    return codes[b.func[0]]
+
+
+_gl_lib = None
+
+
+def _set_blend_color(rgba) -> None:
+    """glBlendColor (moderngl has no setter) through the GLVND dispatch library."""
+    global _gl_lib
+    import ctypes
+
+    if _gl_lib is None:
+        for name in ("libOpenGL.so.0", "libGL.so.1", "libGL.so"):
+            try:
+                _gl_lib = ctypes.CDLL(name)
+                break
+            except OSError:
+                continue
+        else:
+            raise GLUnavailable("blend_color needs glBlendColor from libOpenGL.so.0 or "
+                                "libGL.so.1 (Debian/Ubuntu: apt-get install libopengl0)")
+        _gl_lib.glBlendColor.argtypes = [ctypes.c_float] * 4
+        _gl_lib.glBlendColor.restype = None
+    _gl_lib.glBlendColor(*map(float, rgba))
 
 
 def _f4(a) -> np.ndarray:
@@ -232,7 +308,11 @@ class GLRenderer:
                 self._ones[key] = wp.full(n, value, dtype=dtype, device=device)
         return self._ones[key]
 
-    def draw_points(self, frame: Frame, view, proj) -> None:
+    def draw_points(self, frame: Frame, view, proj, *, additive: bool = False) -> None:
+        """Opaque impostors (depth-tested, depth-written), or with ``additive`` the point
+        sets whose material blends additively (dst factor ONE, equation add): each covered
+        pixel in front of the depth buffer gets Fs * shade added, no depth write (the
+        software ``AdditivePoints`` stage). Other blended point sets are an error there too."""
         prog = self.points_prog
         self._set_camera(prog, frame, view, proj)
         self._set(prog, "radius_scale", float(proj[1, 1] * 0.5 * self.sample_height))
@@ -240,28 +320,53 @@ class GLRenderer:
         self._set_lights(prog, frame.lights)
         for pts in frame.points:
             n = pts.size
-            if n <= 0:
+            mat = frame.material(pts.material)
+            blend = gl_blend(mat)
+            if blend is not None and not blend.additive:
+                raise ValueError(f"material '{mat.name}' on point set '{pts.name}': point sets "
+                                 "blend additively only (destination factor ONE, equation add)")
+            if n <= 0 or (blend is not None) != additive:
                 continue
             slot = self._point_slots.get(pts.name)
             if slot is None:
                 bufs = tuple(GeometryBuffer(self.ctx, dt, interop=self.interop)
-                             for dt in (wp.vec3, wp.float32, wp.vec3, wp.int32))
+                             for dt in (wp.vec3, wp.float32, wp.vec3, wp.int32, wp.float32))
                 vao = self.ctx.vertex_array(prog, [
                     (self.corners, "2f", "in_corner"),
                     (bufs[0].buffer, "3f/i", "in_center"),
                     (bufs[1].buffer, "1f/i", "in_radius"),
                     (bufs[2].buffer, "3f/i", "in_color"),
                     (bufs[3].buffer, "1i/i", "in_alive"),
+                    (bufs[4].buffer, "1f/i", "in_opacity"),
                 ])
                 slot = self._point_slots[pts.name] = (bufs, vao, pts)
             bufs, vao, _ = slot
-            alive = pts.alive if pts.alive is not None else self._constant(
-                pts.positions.shape[0], wp.int32, 1, pts.positions.device)
-            for buf, arr in zip(bufs, (pts.positions, pts.radii, pts.colors, alive)):
+            dev, cap = pts.positions.device, pts.positions.shape[0]
+            alive = pts.alive if pts.alive is not None else self._constant(cap, wp.int32, 1, dev)
+            srcs = [pts.positions, pts.radii, pts.colors, alive]
+            if additive:
+                srcs.append(pts.opacity if pts.opacity is not None else
+                            self._constant(cap, wp.float32, 1.0, dev))
+            for buf, arr in zip(bufs, srcs):
                 buf.upload(arr, start=pts.start, count=n)
-            self._set_material(prog, frame.material(pts.material))
-            self.ctx.disable(_BLEND)  # impostors are opaque, as in software
+            if not additive:  # the attribute must hold n values: keep the last ones
+                bufs[4]._reserve(n)
+            self._set_material(prog, mat)
+            self._set(prog, "additive", 1 if additive else 0)
+            self._set(prog, "unlit", 1 if mat.shading == Shading.UNLIT else 0)
+            if additive:
+                self._set(prog, "src_factor", _additive_src_code(blend))
+                self._set(prog, "blend_const", blend.color)
+                self.ctx.enable(_BLEND)
+                self.ctx.blend_func = (BLEND_FACTORS["ONE"], BLEND_FACTORS["ONE"],
+                                       BLEND_FACTORS["ZERO"], BLEND_FACTORS["ONE"])
+                self.ctx.blend_equation = (BLEND_EQUATIONS["add"], BLEND_EQUATIONS["add"])
+                self.fbo.depth_mask = False
+            else:
+                self.ctx.disable(_BLEND)  # impostors are opaque, as in software
             vao.render(mode=0x0005, vertices=4, instances=n)  # TRIANGLE_STRIP
+        self.ctx.disable(_BLEND)
+        self.fbo.depth_mask = True
 
     def _mesh_slot(self, mesh: MeshDrawable) -> _MeshSlot:
         slot = self._mesh_slots.get(mesh.name)
@@ -333,12 +438,15 @@ class GLRenderer:
                 self.ctx.enable(_CULL_FACE)  # counter-clockwise front faces
             else:
                 self.ctx.disable(_CULL_FACE)
+            self._set(prog, "premultiplied", 1 if blend is not None and blend.premultiplied else 0)
             if blend is None:
                 self.ctx.disable(_BLEND)
             else:
                 self.ctx.enable(_BLEND)
-                self.ctx.blend_func = blend[0]
-                self.ctx.blend_equation = blend[1]
+                self.ctx.blend_func = blend.func
+                self.ctx.blend_equation = blend.equation
+                if any(f in _CONSTANT_FACTORS for f in blend.func):
+                    _set_blend_color(blend.color)
             slot.vao.render(mode=0x0004, vertices=ni, instances=ninst)
         self.ctx.disable(_BLEND)
         self.ctx.disable(_CULL_FACE)
@@ -389,6 +497,8 @@ class GLRenderer:
             self.draw_points(frame, view, proj)
         if frame.meshes:
             self.draw_meshes(frame, view, proj, blended=True)
+        if frame.points:
+            self.draw_points(frame, view, proj, additive=True)
         self._forget_stale(frame)
 
     def _forget_stale(self, frame: Frame) -> None:
