@@ -454,3 +454,33 @@ def test_cpu_and_cuda_images_agree(run_scene, cuda_device):
         b = Rasterizer(320, 200, samples=2, hidden_surface=hs).render(shot_g.frame())
         close = np.all(np.abs(a.astype(int) - b.astype(int)) <= 1, axis=-1)
         assert close.mean() >= 0.999, f"{hs}: {close.mean():.5f} of pixels within 1/255"
+
+
+@pytest.mark.parametrize("func,hs", [("less", "zbuffer"), ("lequal", "zbuffer"),
+                                     ("always", "zbuffer"), ("less", "painter")])
+def test_keyed_visibility_equals_the_ordered_pass(func, hs):
+    """Small triangles (one thread each, atomic_min of keys) and large ones (tiles) give the
+    very same image as every sample walking all its triangles in draw order."""
+    rng = np.random.default_rng(11)
+    tris = []
+    for k in range(160):
+        size = 1.5 if k % 3 else 14.0  # mixes the small path and the tile path
+        c = rng.uniform([-22, -14, -3], [22, 14, 3])
+        tris.append(c + rng.uniform(-size, size, (3, 3)))
+    pts = np.concatenate(tris)
+    pts[-6:] = pts[:6]  # exact duplicates: depth ties (first vs last drawn)
+    cols = np.repeat(rng.uniform(0.1, 1.0, (len(tris), 3)), 3, axis=0)
+    mats = {"m": Material("m", shading=Shading.UNLIT, cull_backfaces=False, kd=(1, 1, 1))}
+    m = mesh(pts, np.arange(len(pts)), "m", colors=cols)
+    imgs = []
+    for mode in ("keyed", "ordered"):
+        r = Rasterizer(W, H, depth_func=func, hidden_surface=hs)
+        r.draw(frame_of([m], mats))
+        r.triangles.visibility = mode
+        imgs.append((r.render(frame_of([m], mats)), r.triangles.vis.numpy().copy(),
+                     r.fb.depth.numpy().copy()))
+    (a, va, da), (b, vb, db) = imgs
+    np.testing.assert_array_equal(va, vb)
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(da, db)
+    assert (va >= 0).mean() > 0.5

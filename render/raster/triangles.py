@@ -78,6 +78,9 @@ class TrianglePipeline:
         self.tile_count = self.tiles_x * self.tiles_y
         self._normals: dict[tuple, tuple] = {}
         self.vis = wp.full((self.height, self.width), -1, dtype=wp.int32, device=self.device)
+        # "keyed": order-free visibility keys where the depth test allows (less, lequal,
+        # always, painter); "ordered": every sample walks its whole tile list (reference)
+        self.visibility = "keyed"
         self.stats: dict[str, int] = {}
 
     # -- vertex normals when a mesh has none: the engine's normals module ------------------
@@ -226,6 +229,8 @@ class TrianglePipeline:
         self._key_mode = {int(DepthFunc.LESS): int(V.KEY_LESS),
                           int(DepthFunc.LEQUAL): int(V.KEY_LEQUAL),
                           int(DepthFunc.ALWAYS): int(V.KEY_LAST)}.get(self._depth_func)
+        if self.visibility != "keyed":
+            self._key_mode = None
         if self._key_mode is not None:
             # order-free visibility: small opaque triangles skip binning (rasterize_small)
             if order is getattr(self, "_iota", None):
