@@ -247,8 +247,16 @@ def bake(tex: Texture, path, *, bits: int = 8) -> Path:
         out = np.round(img * 255.0).astype(np.uint8)
     else:
         raise ValueError("bake: bits must be 8 or 16")
-    if np.all(out[:, :, 3] == out.max() if out.size else True):
-        out = out[:, :, :3]
+    opaque = bool(np.all(out[:, :, 3] == (65535 if bits == 16 else 255)))
+    gray = bool(np.all(out[:, :, 0:1] == out[:, :, 1:3]))
+    if opaque:
+        out = out[:, :, :1] if gray else out[:, :, :3]
+    if bits == 16 and out.ndim == 3 and out.shape[2] > 1:
+        if not (gray and opaque):
+            raise ValueError("bake: 16-bit PNGs are written for single-channel (height) "
+                             "textures only; use bits=8 for color")
+    if out.ndim == 3 and out.shape[2] == 1:
+        out = out[:, :, 0]
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path, ".png") as tmp:
@@ -261,7 +269,7 @@ def bake(tex: Texture, path, *, bits: int = 8) -> Path:
 def mip_chain(level0: np.ndarray) -> list[np.ndarray]:
     """Levels by 2x2 box filtering down to 1 x 1: texel (i, j) of level k+1 is the mean of
     texels (2i..2i+1, 2j..2j+1) of level k. An odd size halves by floor and its last row
-    or column is folded into the previous one's box (weights stay a partition of unity)."""
+    or column joins the last box (a 3-texel mean there)."""
     levels = [np.ascontiguousarray(level0, np.float32)]
     cur = levels[0].astype(np.float64)
     while cur.shape[0] > 1 or cur.shape[1] > 1:
