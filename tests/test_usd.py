@@ -650,3 +650,14 @@ def test_kinema_textures_baked_copied_and_bump_as_normal_map(tmp_path):
     nrm = read_image(out / nt.GetInput("file").Get().path)[:, :, :3] / 255.0
     want = T.height_to_normal(bump, 0.5).data[:, :, :3]
     np.testing.assert_allclose(nrm, want, atol=1 / 255 + 1e-9)
+
+
+def test_meshes_without_vertex_colors_get_the_material_color(written):
+    path, _ = written
+    stage = Usd.Stage.Open(str(path))
+    pv = UsdGeom.PrimvarsAPI(stage.GetPrimAtPath("/World/cloth")).GetPrimvar("displayColor")
+    assert pv.GetInterpolation() == UsdGeom.Tokens.constant
+    assert tuple(pv.Get()[0]) == pytest.approx(Material().kd)
+    wheel = stage.GetPrimAtPath("/World/Prototypes/wheel/mesh")
+    col = UsdGeom.PrimvarsAPI(wheel).GetPrimvar("displayColor").Get()
+    assert tuple(col[0]) == pytest.approx((1, 0.5, 0))  # the "sparks" material's kd

@@ -72,6 +72,7 @@ class StageAuthor:
         self._names: dict[str, str] = {}  # drawable name -> prim path
         self._primvars: dict = {}
         self._materials: dict[str, str] = {}
+        self._kd: dict[str, np.ndarray] = {}  # material -> (1, 3) kd: displayColor fallback
         self._graph = None
         self._prev_t: int | None = None
         self._lights_done = False
@@ -167,6 +168,7 @@ class StageAuthor:
         material.CreateSurfaceOutput().ConnectToSource(shader.ConnectableAPI(), "surface")
         self._textures(path, name, mat, shader)
         self._materials[name] = path
+        self._kd[name] = np.asarray([mat.kd], np.float32)
         return path
 
     _SLOTS = {  # Kinema slot -> (UsdPreviewSurface input, its type, texture output, type)
@@ -386,8 +388,14 @@ class StageAuthor:
         ext = C.points_extent(p[~invisible], pad)
         inst.CreateExtentAttr().Set(Vt.Vec3fArray.FromNumpy(ext), tc)
 
-    def _mesh_geometry(self, mesh: UsdGeom.Mesh, a: dict, tc, first: bool, double_sided):
+    def _mesh_geometry(self, mesh: UsdGeom.Mesh, a: dict, tc, first: bool, double_sided,
+                       material: str | None = None):
         p = a["points"]
+        if first and "colors" not in a:  # viewers without shading still show the color
+            kd = self._kd.get(material, self._kd.get("default"))
+            if kd is not None:
+                self._primvar(mesh, "displayColor", kd, Usd.TimeCode.Default(),
+                              UsdGeom.Tokens.constant)
         if first:
             idx = a["indices"]
             mesh.CreateFaceVertexCountsAttr().Set(
@@ -425,7 +433,7 @@ class StageAuthor:
             inst = UsdGeom.PointInstancer(self.stage.GetPrimAtPath(path))
             mesh = UsdGeom.Mesh(self.stage.GetPrimAtPath(f"{path}/Prototypes/mesh"))
             if "points" in a:
-                self._mesh_geometry(mesh, a, tc, first, double_sided)
+                self._mesh_geometry(mesh, a, tc, first, double_sided, material)
             self._xform_op(inst, a["world"], t)
             m = a["instances"]
             pos, q, s = C.decompose(m)
@@ -444,7 +452,7 @@ class StageAuthor:
             self._bind(mesh.GetPrim(), material)
         mesh = UsdGeom.Mesh(self.stage.GetPrimAtPath(path))
         if "points" in a:
-            self._mesh_geometry(mesh, a, tc, first, double_sided)
+            self._mesh_geometry(mesh, a, tc, first, double_sided, material)
         self._xform_op(mesh, a["world"], t)
 
     def lines(self, name: str, a: dict, t: int) -> None:
@@ -515,7 +523,8 @@ class _GraphAuthor:
             ppath = f"/World/Prototypes/{nm}"
             UsdGeom.Xform.Define(stage, ppath)
             mesh = UsdGeom.Mesh.Define(stage, f"{ppath}/mesh")
-            author._mesh_geometry(mesh, m, Usd.TimeCode.Default(), True, m["double_sided"])
+            author._mesh_geometry(mesh, m, Usd.TimeCode.Default(), True, m["double_sided"],
+                                  m["material"])
             self.proto_paths.append((ppath, m["material"]))
         # Define() turned the class into a def; make it abstract again
         author._seal("/World/Prototypes", Sdf.SpecifierClass)
