@@ -267,3 +267,25 @@ def test_additive_particles_software_vs_gl(gl_ctx, src):
     plain = Rasterizer(W, H, samples=SAMPLES).render(
         mesh_frame(Shading.PHONG, Reflection.BLINN_PHONG, LIGHTS["point"]))
     assert (a[..., :3].astype(int) - plain[..., :3] > 8).any(-1).mean() > 0.05  # sparks added
+
+
+def test_blended_triangles_back_to_front(gl_ctx):
+    """Three differently colored 'over' panes listed near to far: both renderers sort the
+    blended triangles back to front (mean window depth, stable), so the result is the
+    correct composite, not list order (which would differ where they overlap)."""
+    fr = mesh_frame(Shading.PHONG, Reflection.BLINN_PHONG, LIGHTS["directional"])
+    quad = np.array([[1, 0, 0, 0], [0, 0, -1, 0], [0, 1, 0, 0], [0, 0, 0, 1]], np.float32)
+    for i, (z, kd) in enumerate([(1.0, (0.9, 0.1, 0.1)), (0.6, (0.1, 0.9, 0.1)),
+                                 (0.2, (0.1, 0.1, 0.9))]):
+        fr.materials[f"g{i}"] = Material(f"g{i}", kd=kd, ks=(0, 0, 0), alpha=0.5,
+                                         shading=Shading.UNLIT, cull_backfaces=False,
+                                         blend=("SRC_ALPHA", "ONE_MINUS_SRC_ALPHA"))
+        fr.meshes.append(primitives.mesh_drawable(f"pane{i}", primitives.plane(1.0),
+                                                  material=f"g{i}",
+                                                  world=translate(0.2 * i - 0.2, 0.6, z) @ quad))
+    a, b = check(fr, gl_ctx)
+    # the nearest (red) pane is composited last where all three overlap
+    r = GLRenderer(W, H, samples=SAMPLES, ctx=gl_ctx)
+    lin = r.render_linear(fr)
+    y, x = np.unravel_index(np.argmax(lin[..., 0] - lin[..., 2]), lin.shape[:2])
+    assert lin[y, x, 0] > lin[y, x, 1] and lin[y, x, 0] > lin[y, x, 2]

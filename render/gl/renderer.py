@@ -416,17 +416,28 @@ class GLRenderer:
         return slot, ni, ninst
 
     def draw_meshes(self, frame: Frame, view, proj, *, blended: bool) -> None:
+        """Opaque meshes in list order, or the blended ones back to front: like the software
+        blend stage, every blended triangle is ordered by its mean window depth, farthest
+        first (a stable sort across meshes), and drawn in runs of consecutive triangles of
+        one mesh. Instanced blended meshes keep their triangle order (no base instance)."""
         prog = self.mesh_prog
         self._set_camera(prog, frame, view, proj)
         self._set_lights(prog, frame.lights)
+        items = []
         for mesh in frame.meshes:
             mat = frame.material(mesh.material)
             blend = gl_blend(mat)
             if (blend is not None) != blended:
                 continue
             slot, ni, ninst = self._upload_mesh(mesh, mat)
-            if ni == 0:
-                continue
+            if ni:
+                items.append((mesh, mat, blend, slot, ni, ninst))
+        if blended and items:
+            runs = self._blend_order(items, (proj @ view).astype(np.float32))
+        else:
+            runs = [(k, None, 0, it[4]) for k, it in enumerate(items)]
+        for k, vao, first, count in runs:
+            mesh, mat, blend, slot, ni, ninst = items[k]
             self._set_material(prog, mat)
             self._set(prog, "model", _mat_bytes(mesh.world))
             self._set(prog, "shading", int(mat.shading))
@@ -447,10 +458,66 @@ class GLRenderer:
                 self.ctx.blend_equation = blend.equation
                 if any(f in _CONSTANT_FACTORS for f in blend.func):
                     _set_blend_color(blend.color)
-            slot.vao.render(mode=0x0004, vertices=ni, instances=ninst)
+            (vao or slot.vao).render(mode=0x0004, first=first, vertices=count,
+                                     instances=ninst if vao is None else 1)
         self.ctx.disable(_BLEND)
         self.ctx.disable(_CULL_FACE)
         self.fbo.depth_mask = True
+
+    def _blend_order(self, items, vp: np.ndarray) -> list:
+        """Runs (item, vao, first index, index count) of the blended triangles sorted back
+        to front by mean window depth (host work: blended geometry is small, glass panes)."""
+        keys, owner, tri = [], [], []
+        for k, (mesh, _m, _b, slot, ni, ninst) in enumerate(items):
+            if ninst != 1 or mesh.instances is not None:
+                continue
+            p = mesh.points.numpy().astype(np.float32)
+            t = mesh.indices.numpy().reshape(-1, 3)
+            m = (vp @ np.asarray(mesh.world, np.float32)).astype(np.float32)
+            clip = np.c_[p, np.ones(len(p), np.float32)] @ m.T
+            z = np.clip(clip[:, 2] / clip[:, 3] * np.float32(0.5) + np.float32(0.5), 0, 1)
+            keys.append(-(z[t[:, 0]] + z[t[:, 1]] + z[t[:, 2]]) / np.float32(3.0))
+            owner.append(np.full(len(t), k))
+            tri.append(np.arange(len(t)))
+        runs_unsorted = [(k, None, 0, it[4]) for k, it in enumerate(items)
+                         if it[5] != 1 or it[0].instances is not None]
+        if not keys:
+            return runs_unsorted
+        keys, owner, tri = np.concatenate(keys), np.concatenate(owner), np.concatenate(tri)
+        order = np.argsort(keys.astype(np.float32), kind="stable")
+        owner, tri = owner[order], tri[order]
+        runs = list(runs_unsorted)  # instanced blended meshes first, unsorted
+        cuts = np.flatnonzero(np.diff(owner)) + 1
+        starts = np.r_[0, cuts]
+        ends = np.r_[cuts, len(owner)]
+        per_mesh: dict[int, list] = {}
+        for a, b in zip(starts, ends):
+            k = int(owner[a])
+            lst = per_mesh.setdefault(k, [])
+            first = sum(len(x) for x in lst)
+            lst.append(tri[a:b])
+            runs.append((k, None, first, b - a))
+        vaos = {}
+        for k, parts in per_mesh.items():
+            mesh, slot = items[k][0], items[k][3]
+            t = mesh.indices.numpy().reshape(-1, 3)[np.concatenate(parts)]
+            if getattr(slot, "sorted_idx", None) is None:
+                slot.sorted_idx = GeometryBuffer(self.ctx, wp.int32, interop="off")
+                slot.sorted_vao = None
+            n_before = slot.sorted_idx.capacity
+            slot.sorted_idx.write_host(t.astype(np.int32).ravel())
+            if slot.sorted_vao is None or slot.sorted_idx.capacity != n_before:
+                slot.sorted_vao = self.ctx.vertex_array(self.mesh_prog, [
+                    (slot.pos.buffer, "3f", "in_position"),
+                    (slot.nrm.buffer, "3f", "in_normal"),
+                    (slot.col.buffer, "3f", "in_color"),
+                    (slot.inst.buffer, "4f 4f 4f 4f/i", "in_inst0", "in_inst1", "in_inst2",
+                     "in_inst3"),
+                ], index_buffer=slot.sorted_idx.buffer, index_element_size=4)
+            vaos[k] = slot.sorted_vao
+        # sorted runs count triangles of the sorted index buffer; unsorted ones indices
+        return [(k, vaos[k], 3 * first, 3 * count) if k in vaos else (k, vao, first, count)
+                for k, vao, first, count in runs]
 
     def draw_lines(self, frame: Frame, view, proj) -> None:
         prog = self.lines_prog
@@ -568,6 +635,10 @@ def _release_slot(slot) -> None:
     """Free the GL buffers and vertex arrays of one drawable's slot."""
     if isinstance(slot, _MeshSlot):
         bufs, vao = (*slot.buffers(), slot.inst), getattr(slot, "vao", None)
+        if getattr(slot, "sorted_idx", None) is not None:
+            bufs = (*bufs, slot.sorted_idx)
+            if slot.sorted_vao is not None:
+                slot.sorted_vao.release()
     else:  # (buffers, vao, ...) of points and lines
         bufs, vao = slot[0], slot[1]
     if vao is not None:
