@@ -456,9 +456,10 @@ def test_cpu_and_cuda_images_agree(run_scene, cuda_device):
         assert close.mean() >= 0.999, f"{hs}: {close.mean():.5f} of pixels within 1/255"
 
 
+@pytest.mark.parametrize("small_area", [256, 1 << 30])  # CUDA's split, and the CPU's
 @pytest.mark.parametrize("func,hs", [("less", "zbuffer"), ("lequal", "zbuffer"),
                                      ("always", "zbuffer"), ("less", "painter")])
-def test_keyed_visibility_equals_the_ordered_pass(func, hs):
+def test_keyed_visibility_equals_the_ordered_pass(func, hs, small_area):
     """Small triangles (one thread each, atomic_min of keys) and large ones (tiles) give the
     very same image as every sample walking all its triangles in draw order."""
     rng = np.random.default_rng(11)
@@ -472,15 +473,21 @@ def test_keyed_visibility_equals_the_ordered_pass(func, hs):
     cols = np.repeat(rng.uniform(0.1, 1.0, (len(tris), 3)), 3, axis=0)
     mats = {"m": Material("m", shading=Shading.UNLIT, cull_backfaces=False, kd=(1, 1, 1))}
     m = mesh(pts, np.arange(len(pts)), "m", colors=cols)
-    imgs = []
+    imgs, pairs = [], []
     for mode in ("keyed", "ordered"):
         r = Rasterizer(W, H, depth_func=func, hidden_surface=hs)
         r.draw(frame_of([m], mats))
         r.triangles.visibility = mode
+        r.triangles.small_area = small_area
         imgs.append((r.render(frame_of([m], mats)), r.triangles.vis.numpy().copy(),
                      r.fb.depth.numpy().copy()))
+        pairs.append(r.triangles.stats["tile_pairs"])
     (a, va, da), (b, vb, db) = imgs
     np.testing.assert_array_equal(va, vb)
     np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(da, db)
     assert (va >= 0).mean() > 0.5
+    if small_area == 256:  # both paths were exercised: some triangles binned, most not
+        assert 0 < pairs[0] < pairs[1] / 2
+    else:
+        assert pairs[0] == 0

@@ -26,7 +26,9 @@ KEY_LESS = wp.constant(0)
 KEY_LEQUAL = wp.constant(1)
 KEY_LAST = wp.constant(2)
 FLAG_SMALL = wp.constant(16)  # opaque triangle drawn by rasterize_small (not binned)
-SMALL_AREA = wp.constant(256)  # bounding boxes up to 256 samples go the small path
+SMALL_AREA = 256  # CUDA: bounding boxes up to 256 samples go the small path, larger ones
+# are binned (one thread looping over a huge box would stall its warp); on the CPU every
+# opaque triangle goes the small path (serial threads: the box loop is the cheapest walk)
 RANK_MAX = wp.constant(0x7FFFFFFF)
 DEPTH_KEY_SCALE = wp.constant(1073741824.0)  # 30 bits of depth: finer than float32 near 1
 KEY_NONE = wp.constant(wp.int64(0x7FFFFFFFFFFFFFFF))
@@ -69,6 +71,7 @@ def invert_order(order: wp.array[wp.int32], rank_out: wp.array[wp.int32]):
 def mark_small(
     bbox: wp.array[wp.vec4i],
     flags: wp.array[wp.int32],
+    small_area: int,
     # Out:
     flags_out: wp.array[wp.int32],
 ):
@@ -77,7 +80,7 @@ def mark_small(
     f = flags[t]
     if (f & (FLAG_DEAD | FLAG_BLENDED)) == 0:
         b = bbox[t]
-        if (b[2] - b[0] + 1) * (b[3] - b[1] + 1) <= SMALL_AREA:
+        if (b[2] - b[0] + 1) * (b[3] - b[1] + 1) <= small_area:
             flags_out[t] = f | FLAG_SMALL | FLAG_DEAD
 
 

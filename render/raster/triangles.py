@@ -81,6 +81,7 @@ class TrianglePipeline:
         # "keyed": order-free visibility keys where the depth test allows (less, lequal,
         # always, painter); "ordered": every sample walks its whole tile list (reference)
         self.visibility = "keyed"
+        self.small_area = V.SMALL_AREA if self.device.is_cuda else 1 << 30
         self.stats: dict[str, int] = {}
 
     # -- vertex normals when a mesh has none: the engine's normals module ------------------
@@ -238,8 +239,8 @@ class TrianglePipeline:
             else:
                 self.rank = P.get("rank", nc, wp.int32)
                 wp.launch(V.invert_order, dim=nc, inputs=[order], outputs=[self.rank], device=dev)
-            wp.launch(V.mark_small, dim=nc, inputs=[self.bbox, self.flags], outputs=[self.flags],
-                      device=dev)
+            wp.launch(V.mark_small, dim=nc, inputs=[self.bbox, self.flags, int(self.small_area)],
+                      outputs=[self.flags], device=dev)
         counts, offs = P.get("tile_counts", nc, wp.int32), P.get("tile_offsets", nc, wp.int32)
         wp.launch(K.count_tiles, dim=nc, inputs=[order, self.bbox, self.flags],
                   outputs=[counts], device=dev)
