@@ -61,7 +61,7 @@ def validate(stage_or_path) -> ValidationReport:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m render.usd.validate FILE...``: exit status 1 if any file has errors."""
+    """``python -m render.usd FILE...``: exit status 1 if any file has errors."""
     import sys
 
     bad = 0
@@ -70,7 +70,3 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{path}: {report}")
         bad += not report.ok
     return 1 if bad else 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
