@@ -135,6 +135,7 @@ class Preview:
             w, h = shot.render_settings.resolution
             scale = min(1.0, 1280 / max(w, 1))
             window_size = (max(int(w * scale), 16), max(int(h * scale), 16))
+        self._pinned: dict = {}
         self.playing = True
         self.show = {"points": True, "meshes": True}
         self.wireframe = False
@@ -278,11 +279,11 @@ class Preview:
                 raise RuntimeError(f"point set '{pts.name}' changed size or appeared mid-run; "
                                    "the preview keeps one fixed-capacity actor per set")
             s = slice(pts.start, pts.start + pts.size)
-            v.points[:] = pts.positions.numpy()[s]
-            v.rgb[:] = linear_to_srgb8(pts.colors.numpy()[s])
-            r = pts.radii.numpy()[s]
+            v.points[:] = self._host(pts.positions)[s]
+            v.rgb[:] = linear_to_srgb8(self._host(pts.colors)[s])
+            r = self._host(pts.radii)[s]
             if pts.alive is not None:
-                r = np.where(pts.alive.numpy()[s] != 0, r, 0.0)
+                r = np.where(self._host(pts.alive)[s] != 0, r, 0.0)
             v.radius[:] = r
             v.poly.GetPoints().Modified()
             v.poly.GetPointData().Modified()
@@ -292,9 +293,9 @@ class Preview:
             if v is None:
                 continue
             if mesh.deforming:
-                v.points[:] = mesh.points.numpy()
+                v.points[:] = self._host(mesh.points)
                 if mesh.normals is not None:
-                    v.normals[:] = mesh.normals.numpy()
+                    v.normals[:] = self._host(mesh.normals)
                 else:
                     from .gl.renderer import vertex_normals
 
@@ -308,13 +309,40 @@ class Preview:
         self._status.SetText(0, f"frame {frame.index}  t = {frame.time:.3f} s"
                              f"{'' if self.playing else '  (paused)'}")
 
+    def _host(self, arr) -> np.ndarray:
+        """NumPy view of a Warp array: the array itself on the CPU, a reused pinned host
+        buffer on CUDA (one device-to-host copy per array and frame, no allocation)."""
+        if not arr.device.is_cuda:
+            return arr.numpy()
+        import warp as wp
+
+        key = (id(arr), arr.dtype, arr.shape)
+        buf = self._pinned.get(key)
+        if buf is None:
+            if len(self._pinned) > 64:  # arrays made fresh every frame: do not pile up
+                self._pinned.clear()
+            buf = self._pinned[key] = (wp.empty(arr.shape, dtype=arr.dtype, device="cpu",
+                                                pinned=True), arr)
+        wp.copy(buf[0], arr)
+        wp.synchronize_device(arr.device)
+        return buf[0].numpy()
+
     def n_actors(self) -> int:
         return len(self.plotter.renderer.actors)
 
     # -- controls --------------------------------------------------------------------
     def step(self) -> None:
         self.shot.simulator.step_frame()
-        self.update(self.shot.frame())
+        frame = self.shot.frame()
+        self.update(frame)
+        if self.follow_camera:
+            self.apply_camera(frame)
+
+    @property
+    def follow_camera(self) -> bool:
+        """True when the scene animates its camera (then the view follows it)."""
+        extras = getattr(self.shot, "extras", None) or {}
+        return callable(extras.get("camera_override"))
 
     def reset(self) -> None:
         """Reload the scene (same file, overrides, device) and show its frame 0."""

@@ -9,6 +9,7 @@ target. Readback flips GL's bottom-up rows so row 0 is on top.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -205,6 +206,7 @@ class GLRenderer:
         self._mesh_slots: dict[str, _MeshSlot] = {}
         self._line_slots: dict[str, list] = {}
         self._ones = {}
+        self._warned: set[str] = set()
 
     def _create_targets(self) -> None:
         ctx = self.ctx
@@ -426,6 +428,12 @@ class GLRenderer:
         items = []
         for mesh in frame.meshes:
             mat = frame.material(mesh.material)
+            if mat.textures and mat.name not in self._warned:
+                self._warned.add(mat.name)
+                warnings.warn(f"GL renderer: the maps of material '{mat.name}' "
+                              f"({', '.join(sorted(mat.textures))}) are not drawn yet (texture, "
+                              "cube and bump mapping are software-only for now); drawn "
+                              "untextured", stacklevel=3)
             blend = gl_blend(mat)
             if (blend is not None) != blended:
                 continue
@@ -551,6 +559,10 @@ class GLRenderer:
 
     def _draw(self, frame: Frame) -> None:
         ctx = self.ctx
+        if getattr(frame, "hidden_surface", "zbuffer") != "zbuffer" and "painter" not in self._warned:
+            self._warned.add("painter")
+            warnings.warn("GL renderer: hidden_surface = 'painter' is software-only; "
+                          "the GL renderer z-buffers", stacklevel=3)
         self.fbo.use()
         ctx.viewport = (0, 0, self.sample_width, self.sample_height)
         ctx.enable(_DEPTH_TEST)  # LESS, as in software
