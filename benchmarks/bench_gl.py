@@ -5,6 +5,7 @@ Rows (group "gl"):
   readback) with the software :class:`render.raster.Rasterizer` on the same Frame as the
   baseline, same resolution and SSAA. ``geometry`` says whether the particle arrays went
   through CUDA-GL interop or a host copy; ``gl`` names the GL implementation (llvmpipe here).
+* ``gl render meshes``: the same for the shipped shading gallery (n = triangles).
 * ``preview frame``: in-place update of 10^5 particles + one VTK render off-screen; the
   baseline is the GL renderer on the same Frame.
 """
@@ -52,6 +53,29 @@ def bench_gl_vs_software(b: Bench) -> None:
               baseline="software rasterizer", baseline_timing=t_sw, resolution=f"{w}x{h}x{s}",
               geometry=gl.geometry_path()["path"], gl=gl_name,
               software_fps=1.0 / t_sw.median)
+    gl.release()
+
+
+@benchmark("gl")
+def bench_gl_vs_software_meshes(b: Bench) -> None:
+    """The shipped shading gallery (every shading mode, all light kinds) through both."""
+    import render
+    from render.gl import GLRenderer
+    from render.raster import Rasterizer
+
+    w, h, s = (96, 64, 1) if b.smoke else (640, 360, 2)
+    shot = render.load("shading_gallery", device=b.device, frames=0)
+    frame = shot.frame()
+    tris = sum(m.indices.shape[0] // 3 * (1 if m.instances is None else m.instances.shape[0])
+               for m in frame.meshes)
+    gl = GLRenderer(w, h, samples=s)
+    sw = Rasterizer(w, h, samples=s)
+    t_gl = b.time(lambda: gl.render(frame))
+    t_sw = b.time(lambda: sw.render(frame))
+    b.add("gl render meshes", n=tris, timing=t_gl, work=1.0, unit="frames/s",
+          baseline="software rasterizer", baseline_timing=t_sw, resolution=f"{w}x{h}x{s}",
+          scene="shading_gallery", geometry=gl.geometry_path()["path"],
+          gl=gl.ctx.info.get("GL_RENDERER", "?"), software_fps=1.0 / t_sw.median)
     gl.release()
 
 
