@@ -36,6 +36,10 @@ GROUP_BITS = 4
 GROUP_MASK = 15
 REDUCE_BLOCK = 256
 
+# bits of the ``flags`` kernel argument: which optional per-particle terms a model has
+FLAG_DRAG = 1  # drag / wind present: evaluate local_force (else gravity only)
+FLAG_COLLIDE = 2  # colliders present: run collide()
+
 
 # -- spring forces --------------------------------------------------------------------------
 @wp.func
@@ -132,6 +136,39 @@ def spring_energy(
     wp.atomic_add(energy, 0, wp.float64(e_sum))
 
 
+@wp.func
+def finish_particle(
+    tid: int,
+    x: wp.vec3,
+    v: wp.vec3,
+    f: wp.vec3,
+    w: float,
+    mass: wp.array[float],
+    radius: wp.array[float],
+    params: ForceParams,
+    colliders: ColliderParams,
+    guard: GuardParams,
+    dt: float,
+    substep: int,
+    flags: int,
+):
+    """Semi-implicit Euler of one free particle under the coupled force f plus the local
+    forces, then the colliders and the divergence guard. Optional terms are skipped by
+    ``flags``; the guard's full check runs only when a cheap test (NaN-safe: comparisons
+    with NaN are false) sees a problem."""
+    a = params.gravity + f * w
+    if flags & FLAG_DRAG != 0:
+        a = (local_force(v, mass[tid], params) + f) * w
+    v_new = v + a * dt
+    x_new = x + v_new * dt
+    if flags & FLAG_COLLIDE != 0:
+        x_new, v_new = collide(x_new, v_new, radius[tid], colliders)
+    ms = guard.max_speed
+    if not (wp.length_sq(v_new) <= ms * ms and wp.length_sq(x_new) < 1.0e36):
+        guard_check(tid, x_new, v_new, substep, guard)
+    return x_new, v_new
+
+
 @wp.kernel
 def step_semi_implicit(
     # Model:
@@ -154,6 +191,7 @@ def step_semi_implicit(
     time_in: wp.array[wp.float64],
     dt: float,
     substep: int,
+    flags: int,
     # State out:
     x_out: wp.array[wp.vec3],
     v_out: wp.array[wp.vec3],
@@ -182,12 +220,11 @@ def step_semi_implicit(
         x_out[tid] = x + v * dt
         v_out[tid] = v
         return
-    f = local_force(v, mass[tid], params) + fo
+    f = fo
     if has_other != 2:
         f = f + spring_gather(tid, x, v, offsets, codes, rest, group_kc, x_in, v_in)
-    v_new = v + f * (w * dt)
-    x_new, v_new = collide(x + v_new * dt, v_new, radius[tid], colliders)
-    guard_check(tid, x_new, v_new, substep, guard)
+    x_new, v_new = finish_particle(tid, x, v, f, w, mass, radius, params, colliders, guard, dt,
+                                   substep, flags)
     x_out[tid] = x_new
     v_out[tid] = v_new
 
@@ -212,6 +249,7 @@ def step_semi_implicit_serial(
     time_in: wp.array[wp.float64],
     dt: float,
     substep: int,
+    flags: int,
     # Scratch (in / out): forces carried forward to higher particles; zero between steps,
     # and may hold other coupled forces accumulated before this launch
     f_acc: wp.array[wp.vec3],
@@ -252,9 +290,8 @@ def step_semi_implicit_serial(
         x_out[tid] = x + v * dt
         v_out[tid] = v
         return
-    v_new = v + (local_force(v, mass[tid], params) + fs) * (w * dt)
-    x_new, v_new = collide(x + v_new * dt, v_new, radius[tid], colliders)
-    guard_check(tid, x_new, v_new, substep, guard)
+    x_new, v_new = finish_particle(tid, x, v, fs, w, mass, radius, params, colliders, guard, dt,
+                                   substep, flags)
     x_out[tid] = x_new
     v_out[tid] = v_new
 
@@ -475,7 +512,9 @@ def bw_finish(
         return
     v_new = v + dv[tid]
     x_new, v_new = collide(x + v_new * h, v_new, radius[tid], colliders)
-    guard_check(tid, x_new, v_new, substep, guard)
+    ms = guard.max_speed
+    if not (wp.length_sq(v_new) <= ms * ms and wp.length_sq(x_new) < 1.0e36):
+        guard_check(tid, x_new, v_new, substep, guard)
     x_out[tid] = x_new
     v_out[tid] = v_new
 

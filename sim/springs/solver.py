@@ -40,6 +40,8 @@ class _SpringSolverBase(Solver):
         self.springs = find_springs(model) or _empty_springs(model)
         self.others = [f for f in model.forces if f is not self.springs]
         self._seqs: dict = {}
+        drag = model.drag_linear != 0.0 or model.drag_quadratic != 0.0
+        self.flags = (K.FLAG_DRAG if drag else 0) | (K.FLAG_COLLIDE if model.colliders_active else 0)
 
     @staticmethod
     def _key(state_in, state_out, dt: float, substep: int) -> tuple:
@@ -182,7 +184,8 @@ class SolverSprings(_SpringSolverBase):
                 [m.particle_mass, m.particle_inv_mass, m.particle_radius, m.force_params,
                  m.collider_params, self.guard.params, sp.up_offsets, sp.up_codes, sp.up_rest,
                  sp.group_kc, state_in.particle_x, state_in.particle_v,
-                 state_in.particle_alive, state_in.time, float(dt), int(substep), f_acc],
+                 state_in.particle_alive, state_in.time, float(dt), int(substep),
+                 self.flags, f_acc],
                 [state_out.particle_x, state_out.particle_v, state_out.time])
             return
         self._launch(
@@ -190,7 +193,7 @@ class SolverSprings(_SpringSolverBase):
             [m.particle_mass, m.particle_inv_mass, m.particle_radius, m.force_params,
              m.collider_params, self.guard.params, *sp.kernel_args(),
              state_in.particle_x, state_in.particle_v, f_other, has_other,
-             state_in.particle_alive, state_in.time, float(dt), int(substep)],
+             state_in.particle_alive, state_in.time, float(dt), int(substep), self.flags],
             [state_out.particle_x, state_out.particle_v, state_out.time])
 
 
