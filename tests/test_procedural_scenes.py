@@ -156,3 +156,43 @@ def test_bad_procedural_sections_name_the_key(tmp_path, text, key):
 
     with pytest.raises(SceneError, match=key):
         render.load(_write(tmp_path, text), device="cpu")
+
+
+def test_emitter_follows_its_scene_graph_node(tmp_path):
+    import render
+
+    p = _write(tmp_path, """
+[sim]
+fps = 10
+gravity = [0.0, 0.0, 0.0]
+[[nodes]]
+name = "cart"
+rotate = [0.0, 1.0, 0.0, 90.0]
+[[channels]]
+node = "cart"
+property = "translate.x"
+times = [0.0, 1.0]
+values = [0.0, 10.0]
+[[emitters]]
+name = "puff"
+node = "cart"
+center = [1.0, 0.5, 0.0]
+axis = [1.0, 0.0, 0.0]
+spread = 0.0
+rate = 10.0
+capacity = 20
+speed = 0.0
+subframe = false
+""")
+    shot = render.load(p, device="cpu")
+    em = _emitter(shot, "puff")
+    shot.simulator.run(5)  # one birth per frame, at the node's pose at each frame start
+    st = shot.simulator.state
+    sl = slice(em.start, em.start + 5)
+    order = np.argsort(st.extra["particle_id"].numpy()[sl])
+    x = st.particle_x.numpy()[sl][order]
+    # local (1, 0.5, 0) under a 90 deg yaw is (0, 0.5, -1); the node moves 1 m per frame
+    want = np.array([[k * 1.0, 0.5, -1.0] for k in range(5)])
+    np.testing.assert_allclose(x, want, atol=1e-5)
+    v_axis = np.array([0.0, 0.0, -1.0])
+    np.testing.assert_allclose(em.params.axis, v_axis, atol=1e-9)

@@ -155,6 +155,7 @@ class Emitter:
         self.start = self.range.start
         self.gravity = builder.gravity
         self.source: Emitter | None = None  # whose events spawn into this pool
+        self.attached: tuple | None = None  # (SceneGraph, node): center/axis in its frame
         self.frame = 0
         self.emitted_host = 0  # particles asked for by rate + bursts so far
         self.bursts_done = 0
@@ -169,6 +170,27 @@ class Emitter:
         if self.config.burst_count < 1:
             raise ValueError(f"emitter '{self.name}' listens to events but burst_count < 1")
         self.source = source
+
+    def attach_to(self, graph, node: int) -> None:
+        """Make ``center`` and ``axis`` local to a scene-graph node: the emitter follows
+        the node (an exhaust on a car, a torch in a hand). The node's pose at the frame's
+        start (host data, posed after the previous frame) is read in ``pre_frame``."""
+        if self.config.shape == "mesh":
+            raise ValueError(f"emitter '{self.name}': a mesh emitter cannot follow a node")
+        self.attached = (graph, int(node))
+
+    def _follow_node(self) -> None:
+        graph, node = self.attached
+        w = graph._world_of(node)
+        c = w @ np.r_[np.asarray(self.config.center, np.float64), 1.0]
+        a = w[:3, :3] @ np.asarray(self.config.axis, np.float64)
+        a /= np.linalg.norm(a)
+        helper = np.array([1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        u = np.cross(a, helper)
+        u /= np.linalg.norm(u)
+        p = self.params
+        p.center = wp.vec3(*c[:3])
+        p.axis, p.axis_u, p.axis_v = wp.vec3(*a), wp.vec3(*u), wp.vec3(*np.cross(a, u))
 
     @property
     def extra_prefix(self) -> str:
@@ -285,6 +307,8 @@ class Emitter:
         d = model.device
         self._dt = float(frame_dt)
         count = self.host_count(time, frame_dt)
+        if self.attached is not None:
+            self._follow_node()
         src = self.source
         ex = state.extra
         if src is not None:

@@ -79,6 +79,8 @@ class EmitterSection(Section):
     burst_count: int = Field(0, ge=0, description="particles per source event")
     inherit: float = Field(0.0, ge=0, le=2, description="share of the event velocity")
     subframe: bool = True
+    node: str | None = Field(None, description="scene-graph node the emitter follows "
+                             "(center and axis are then in the node's frame)")
     material: str | None = None
 
     _v_name = field_validator("name")(classmethod(lambda cls, v: _ascii(v)))
@@ -122,6 +124,14 @@ def _build_emitters(blocks: list[EmitterSection], ctx: BuildContext) -> None:
             raise BuildError(f"{key}.axis", "must be a nonzero vector", e.axis)
         em = Emitter(ctx.builder, cfg, index=i)
         em.material = e.material or "particles"
+        if e.node is not None:
+            g = ctx.extras.get("procedural_graph")
+            if g is None or e.node not in g.names:
+                raise BuildError(f"{key}.node", "no scene-graph node of that name", e.node)
+            try:
+                em.attach_to(g, g.find(e.node))
+            except ValueError as exc:
+                raise BuildError(f"{key}.node", str(exc), e.node) from None
         made[e.name] = em
         ctx.visuals.append(em)
     for i, e in enumerate(blocks):
@@ -528,7 +538,7 @@ def _nothing(_v, _ctx) -> None:
     """[[nodes]] and [[channels]] are built by [graph] (order 50)."""
 
 
-register_section("emitters", EmitterSection, many=True, build=_build_emitters, order=40,
+register_section("emitters", EmitterSection, many=True, build=_build_emitters, order=60,
                  doc="particle emitters: point/disk/sphere/mesh, rate, bursts, life, events")
 register_section("flock", FlockSection, build=_build_flock, order=5,
                  doc="boids: separation, alignment, cohesion, speed band, collider avoidance")
