@@ -10,7 +10,9 @@ ids are per-point arrays too). Rows:
 * ``instancer usdc``: the same particles as a ``PointInstancer``;
 * ``points usdc, in-memory``: saved once at the end (shows what periodic saves bound);
 * ``points usda``: text, small sizes only;
-* ``points usdc x300 frames`` (10^5): three times the frames, to show the peak does not grow.
+* ``points usdc x300 frames`` (10^5): three times the frames, to show the peak does not grow;
+* ``clips`` vs ``saves`` (pxr only, no Kinema code): per-chunk layers stitched by value
+  clips against one file saved every chunk — both bound memory (the issue's question).
 
 Baseline (same run): writing the same per-frame arrays raw with ``ndarray.tofile`` — the
 I/O floor of the machine. "MB/s" is file size / export time.
@@ -90,6 +92,72 @@ def export(n: int, frames: int, mode: str, path: str) -> dict:
     return {"seconds": seconds, "peak_rss_mib": rss, "rss_before_mib": rss0, "bytes": size}
 
 
+def strategy(n: int, frames: int, mode: str, path: str, chunk: int = 10) -> dict:
+    """Memory strategies for long shots, plain pxr (points + velocities per frame):
+    ``clips``: one ``.usdc`` layer per ``chunk`` frames, saved and dropped, stitched by value
+    clips on /World of a small root layer; ``saves``: one ``.usdc`` saved every ``chunk``
+    frames (what UsdWriter does)."""
+    import resource
+    import shutil
+
+    from pxr import Sdf, Usd, UsdGeom, Vt
+
+    d = Path(path)
+    shutil.rmtree(d, ignore_errors=True)
+    d.mkdir(parents=True)
+    rng = np.random.default_rng(0)
+    x = rng.random((n, 3), dtype=np.float32)
+    v = rng.normal(size=(n, 3)).astype(np.float32)
+    t0 = time.perf_counter()
+    if mode == "clips":
+        root = Usd.Stage.CreateNew(str(d / "root.usda"))
+        world = UsdGeom.Xform.Define(root, "/World")
+        pts = UsdGeom.Points.Define(root, "/World/p")
+        pts.CreatePointsAttr()
+        pts.CreateVelocitiesAttr()
+        assets, active, times = [], [], []
+        for c in range(0, frames, chunk):
+            layer = Sdf.Layer.CreateNew(str(d / f"chunk_{c // chunk:04d}.usdc"))
+            st = Usd.Stage.Open(layer)
+            cp = UsdGeom.Points.Define(st, "/World/p")
+            for f in range(c, min(c + chunk, frames)):
+                x += v / 24
+                cp.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(x), f)
+                cp.GetVelocitiesAttr().Set(Vt.Vec3fArray.FromNumpy(v), f)
+                times.append((f, f))
+            layer.Save()
+            del st, cp, layer
+            active.append((c, len(assets)))
+            assets.append(Sdf.AssetPath(f"./chunk_{c // chunk:04d}.usdc"))
+        clips = Usd.ClipsAPI(world.GetPrim())
+        clips.SetClipAssetPaths(assets)
+        clips.SetClipPrimPath("/World")
+        clips.SetClipActive(active)
+        clips.SetClipTimes(times)
+        root.Save()
+        out = d / "root.usda"
+    else:
+        root = Usd.Stage.CreateNew(str(d / "one.usdc"))
+        pts = UsdGeom.Points.Define(root, "/World/p")
+        for f in range(frames):
+            x += v / 24
+            pts.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(x), f)
+            pts.GetVelocitiesAttr().Set(Vt.Vec3fArray.FromNumpy(v), f)
+            if f % chunk == chunk - 1:
+                root.GetRootLayer().Save()
+        root.GetRootLayer().Save()
+        out = d / "one.usdc"
+    seconds = time.perf_counter() - t0
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    check = Usd.Stage.Open(str(out))
+    got = np.array(UsdGeom.Points(check.GetPrimAtPath("/World/p")).GetPointsAttr().Get(frames - 1))
+    if not np.array_equal(got, x):
+        raise AssertionError(f"{mode}: the last frame did not read back")
+    size = sum(f.stat().st_size for f in d.iterdir())
+    shutil.rmtree(d)
+    return {"seconds": seconds, "peak_rss_mib": rss, "rss_before_mib": 0.0, "bytes": size}
+
+
 def _child(n: int, frames: int, mode: str, tmp: str) -> dict:
     root = Path(__file__).resolve().parents[1]
     env = dict(os.environ, PYTHONPATH=f"{root}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
@@ -138,8 +206,27 @@ def bench_usd_export(b: Bench) -> None:
               mb_per_s=round(r["bytes"] / 1e6 / r["seconds"], 1))
 
 
+@benchmark("usd")
+def bench_usd_memory_strategies(b: Bench) -> None:
+    """Value clips vs periodic saves (the issue's question: which bounds memory)."""
+    n = 200 if b.smoke else 10**5
+    with tempfile.TemporaryDirectory(prefix="kinema-bench-usd-") as tmp:
+        for frames in ((20, 60) if b.smoke else (100, 300)):
+            rows = {m: _child(n, frames, m, tmp) for m in ("strategy_saves", "strategy_clips")}
+            saves_t = Timing(rows["strategy_saves"]["seconds"], 0.0, 1)
+            for m, r in rows.items():
+                b.add(f"{m.split('_')[1]} (pxr only) x{frames} frames", n=n,
+                      timing=Timing(r["seconds"], 0.0, 1), work=frames, unit="frames/s",
+                      baseline="periodic saves", baseline_timing=saves_t, device="cpu",
+                      peak_rss_mib=round(r["peak_rss_mib"], 1),
+                      file_mb=round(r["bytes"] / 1e6, 2))
+
+
 if __name__ == "__main__":
     n_, f_, mode_, path_ = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3], sys.argv[4]
+    if mode_.startswith("strategy_"):
+        print(json.dumps(strategy(n_, f_, mode_.split("_", 1)[1], path_)))
+        raise SystemExit(0)
     import warp as wp
 
     wp.config.quiet = True
