@@ -125,6 +125,21 @@ class EnvironmentSpec(Section):
         return self
 
 
+def _sub_table(model, v):
+    """Validate an inline table as ``model`` with its own messages (a str | table union
+    would report only the str branch's complaint)."""
+    if not isinstance(v, dict):
+        return v
+    from pydantic import ValidationError
+
+    try:
+        return model.model_validate(v)
+    except ValidationError as exc:
+        e = exc.errors()[0]
+        loc = ".".join(str(x) for x in e["loc"])
+        raise ValueError(f"{loc}: {e['msg']}" if loc else e["msg"]) from None
+
+
 class MaterialSection(Section):
     name: str
     color: RGB | None = Field(None, description="shorthand: kd = color, ka = 0.1 color")
@@ -149,7 +164,7 @@ class MaterialSection(Section):
     blend_color: RGBA = Field((0.0, 0.0, 0.0, 0.0), description="CONSTANT_COLOR / _ALPHA")
     premultiplied: bool = Field(False, description="emit (alpha rgb, alpha) fragments")
     depth_write: bool | None = Field(None, description="blended surfaces write depth")
-    texture: str | ProceduralTexture | None = Field(
+    texture: str | dict | None = Field(
         None, description="color texture: an image file (scene-relative) or a procedural one")
     texture_colorspace: Literal["srgb", "linear"] = "srgb"
     wrap: Wrap | tuple[Wrap, Wrap] = Field("repeat", description="wrap mode, or (s, t)")
@@ -161,11 +176,11 @@ class MaterialSection(Section):
         "uv", description="uv: the mesh's texture coordinates; else a two-part mapping")
     mapping_center: Vec3 = Field((0.0, 0.0, 0.0), description="model-space centre [m]")
     mapping_scale: float = Field(1.0, gt=0, description="planar/box/cylinder: uv per metre")
-    environment: Literal["sky"] | str | EnvironmentSpec | None = Field(
+    environment: str | dict | None = Field(
         None, description="cube map: 'sky' (default gradient), a directory or pattern of "
                           "px/nx/py/ny/pz/nz images, or {sky = {...}} / {faces = [...]}")
     reflectivity: float = Field(0.0, ge=0, le=1, description="mix of the reflected color")
-    bump: str | ProceduralTexture | None = Field(
+    bump: str | dict | None = Field(
         None, description="height map (linear data) perturbing the normal")
     bump_scale: float = Field(1.0, description="height amplitude (tilt = atan(k dh/du))")
     normal_map: str | None = Field(None, description="tangent-space normal map (linear)")
@@ -178,6 +193,16 @@ class MaterialSection(Section):
         if isinstance(v, tuple):
             return (_factor(v[0]), _factor(v[1]))
         return v
+
+    @field_validator("texture", "bump")
+    @classmethod
+    def _procedural(cls, v):
+        return _sub_table(ProceduralTexture, v)
+
+    @field_validator("environment")
+    @classmethod
+    def _environment(cls, v):
+        return _sub_table(EnvironmentSpec, v)
 
     @field_validator("blend_alpha")
     @classmethod
