@@ -43,6 +43,16 @@ FLAG_COLLIDE = 2  # colliders present: run collide()
 
 # -- spring forces --------------------------------------------------------------------------
 @wp.func
+def spring_pair_force(d: wp.vec3, dv: wp.vec3, rest_len: float, kc: wp.vec2):
+    """Force on end i of a spring with d = x_j - x_i, dv = v_j - v_i [N]:
+    [k (l - L) + c dv.u] u  written as  d [k (1 - L/l) + c (dv.d) / l^2]  (no normalized
+    direction: one reciprocal square root instead of a length, a divide and a scale).
+    Zero for coincident ends."""
+    inv = 1.0 / wp.sqrt(wp.max(wp.dot(d, d), 1.0e-30))
+    return d * (kc[0] * (1.0 - rest_len * inv) + kc[1] * wp.dot(dv, d) * inv * inv)
+
+
+@wp.func
 def spring_gather(
     i: int,
     xi: wp.vec3,
@@ -59,12 +69,7 @@ def spring_gather(
     for e in range(offsets[i], offsets[i + 1]):
         code = codes[e]
         j = code >> GROUP_BITS
-        kc = group_kc[code & GROUP_MASK]
-        d = x[j] - xi
-        l = wp.length(d)
-        if l > 0.0:
-            u = d / l
-            f = f + u * (kc[0] * (l - rest[e]) + kc[1] * wp.dot(v[j] - vi, u))
+        f = f + spring_pair_force(x[j] - xi, v[j] - vi, rest[e], group_kc[code & GROUP_MASK])
     return f
 
 
@@ -105,14 +110,9 @@ def scatter_springs(
     ij = ends[s]
     i = ij[0]
     j = ij[1]
-    kc = group_kc[group[s]]
-    d = x[j] - x[i]
-    l = wp.length(d)
-    if l > 0.0:
-        u = d / l
-        f = u * (kc[0] * (l - rest[s]) + kc[1] * wp.dot(v[j] - v[i], u))
-        wp.atomic_add(forces, i, f)
-        wp.atomic_sub(forces, j, f)
+    f = spring_pair_force(x[j] - x[i], v[j] - v[i], rest[s], group_kc[group[s]])
+    wp.atomic_add(forces, i, f)
+    wp.atomic_sub(forces, j, f)
 
 
 @wp.kernel
@@ -273,14 +273,9 @@ def step_semi_implicit_serial(
     for e in range(up_offsets[tid], up_offsets[tid + 1]):
         code = up_codes[e]
         j = code >> GROUP_BITS
-        kc = group_kc[code & GROUP_MASK]
-        d = x_in[j] - x
-        l = wp.length(d)
-        if l > 0.0:
-            u = d * (1.0 / l)
-            fe = u * (kc[0] * (l - up_rest[e]) + kc[1] * wp.dot(v_in[j] - v, u))
-            fs = fs + fe
-            f_acc[j] = f_acc[j] - fe
+        fe = spring_pair_force(x_in[j] - x, v_in[j] - v, up_rest[e], group_kc[code & GROUP_MASK])
+        fs = fs + fe
+        f_acc[j] = f_acc[j] - fe
     w = inv_mass[tid]
     if alive[tid] == 0:
         x_out[tid] = x
