@@ -95,3 +95,31 @@ def test_follow_camera_rides_behind_the_chassis(tmp_path):
     d = np.subtract(cam.target, cam.eye)
     to_car = W[:3, 3] - np.asarray(cam.eye)
     np.testing.assert_allclose(d, to_car / np.linalg.norm(to_car), atol=1e-9)
+
+
+def test_accelerating_car_still_rolls_without_slipping():
+    a = np.linspace(0, 2 * np.pi, 10, endpoint=False)
+    g = SceneGraph()
+    path = CurvePath(np.stack([8 * np.cos(a), 0 * a, 5 * np.sin(a)], 1))
+    rig = CarRig(g, path, wheel_radius=0.35, speed_profile=([0.0, 2.0, 4.0], [0.0, 6.0, 2.0]),
+                 wheel_prototype=None, body_prototype=None)
+    g.add_driver(rig)
+    # distance = exact integral of the piecewise-linear speed: 6 m by t = 2, 14 m by t = 4
+    assert rig.arc_length(1.0) == pytest.approx(1.5)
+    assert rig.arc_length(2.0) == pytest.approx(6.0)
+    assert rig.arc_length(4.0) == pytest.approx(14.0)
+    assert rig.arc_length(5.0) == pytest.approx(16.0)
+    for t in np.linspace(0.2, 5.0, 17):
+        speed = np.interp(t, [0.0, 2.0, 4.0], [0.0, 6.0, 2.0])
+        for node in rig.geom_nodes:
+            assert np.linalg.norm(_contact_velocity(g, rig, node, t)) < 0.01 * max(speed, 1.0)
+
+
+def test_forward_motion_from_the_wheel_spin_rate():
+    g = SceneGraph()
+    rig = CarRig(g, CurvePath([[0, 0, 0], [100, 0, 0]], closed=False), wheel_radius=0.5,
+                 wheel_spin_rate=8.0, wheel_prototype=None, body_prototype=None)  # 4 m/s
+    g.add_driver(rig)
+    x0 = g.world_at(1.0)[rig.chassis][:3, 3]
+    x1 = g.world_at(2.0)[rig.chassis][:3, 3]
+    np.testing.assert_allclose(x1 - x0, [4.0, 0.0, 0.0], atol=1e-9)

@@ -208,6 +208,11 @@ class CarRig:
             must exist, or pass ``None`` to leave nodes without geometry).
         path: The :class:`CurvePath`.
         speed: Forward speed along the path [m/s] (``s = s0 + speed t``).
+        speed_profile: Optional (times [s], speeds [m/s]) keys of a piecewise-linear
+            speed; the distance is its exact integral (overrides ``speed``).
+        wheel_spin_rate: Optional wheel angular speed [rad/s]: the lecture-notes view,
+            forward motion determined by the wheels' rotation: speed = rate * radius
+            for the rear axle's midpoint (overrides ``speed``).
         wheel_radius, wheel_width: [m].
         wheelbase, track: Axle distance and left-right hub distance [m]. The path point
             is the rear axle's midpoint, so the rear wheels never steer.
@@ -219,11 +224,24 @@ class CarRig:
                  track: float = 1.6, body_size=(3.6, 0.8, 1.7), ride_height: float | None = None,
                  s0: float = 0.0, parent: int = -1, name: str = "car",
                  wheel_prototype: str | None = "wheel", body_prototype: str | None = "chassis",
-                 samples: int = 8192) -> None:
+                 samples: int = 8192, speed_profile=None,
+                 wheel_spin_rate: float | None = None) -> None:
         if wheel_radius <= 0 or speed < 0:
             raise ValueError("car needs wheel_radius > 0 and speed >= 0")
-        self.graph, self.path, self.speed, self.s0 = graph, path, float(speed), float(s0)
         self.radius = float(wheel_radius)
+        if wheel_spin_rate is not None:
+            speed = float(wheel_spin_rate) * self.radius
+        self.graph, self.path, self.speed, self.s0 = graph, path, float(speed), float(s0)
+        self.profile = None
+        if speed_profile is not None:
+            ts, vs = (np.asarray(a, np.float64) for a in speed_profile)
+            if ts.ndim != 1 or ts.shape != vs.shape or len(ts) < 1 or np.any(np.diff(ts) <= 0):
+                raise ValueError("speed_profile needs increasing times and one speed per time")
+            if np.any(vs < 0):
+                raise ValueError("speed_profile speeds must be >= 0")
+            # distance at each key: trapezoids; before the first key the first speed holds
+            dist = np.concatenate([[0.0], np.cumsum(0.5 * (vs[1:] + vs[:-1]) * np.diff(ts))])
+            self.profile = (ts, vs, dist)
         r = self.radius
         self.ride = r if ride_height is None else float(ride_height)
         L, H, W = body_size
@@ -272,7 +290,20 @@ class CarRig:
             self.hub_steer.append(np.arctan2(-lz, lx))
 
     def arc_length(self, t: float) -> float:
-        return self.s0 + self.speed * t
+        """Distance along the path at time ``t`` [m] (the exact integral of the speed)."""
+        if self.profile is None:
+            return self.s0 + self.speed * t
+        ts, vs, dist = self.profile
+        # v(t) = vs[0] before the first key, piecewise linear between keys, vs[-1] after
+        if t <= ts[0]:
+            return self.s0 + vs[0] * t
+        base = self.s0 + vs[0] * ts[0]
+        if t >= ts[-1]:
+            return base + dist[-1] + vs[-1] * (t - ts[-1])
+        k = int(np.searchsorted(ts, t, side="right")) - 1
+        u = t - ts[k]
+        a = (vs[k + 1] - vs[k]) / (ts[k + 1] - ts[k])
+        return base + dist[k] + vs[k] * u + 0.5 * a * u * u
 
     def __call__(self, graph: SceneGraph, t: float) -> None:
         s = self.arc_length(t)

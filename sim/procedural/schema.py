@@ -332,6 +332,10 @@ class CarSection(Section):
         description="control points of a Catmull-Rom path [m]")
     closed: bool = True
     speed: float = Field(4.0, ge=0, description="[m/s]")
+    speed_keys: list[tuple[float, float]] | None = Field(
+        None, description="[[time s, speed m/s], ...] piecewise-linear speed (overrides speed)")
+    wheel_spin_rate: float | None = Field(
+        None, ge=0, description="wheel angular speed [rad/s]: speed = rate * radius")
     wheel_radius: float = Field(0.35, gt=0, description="[m]")
     wheel_width: float = Field(0.25, gt=0, description="[m]")
     wheelbase: float = Field(2.6, gt=0, description="[m]")
@@ -360,8 +364,18 @@ def _build_car(c: CarSection | None, ctx: BuildContext) -> None:
         raise BuildError("car.path", str(exc)) from None
     if path.length <= 0:
         raise BuildError("car.path", "the path has zero length")
-    rig = CarRig(g, path, speed=c.speed, wheel_radius=c.wheel_radius, wheel_width=c.wheel_width,
-                 wheelbase=c.wheelbase, track=c.track, body_size=c.body_size, name=c.name)
+    if c.speed_keys is not None and c.wheel_spin_rate is not None:
+        raise BuildError("car.wheel_spin_rate", "give speed_keys or wheel_spin_rate, not both")
+    profile = None
+    if c.speed_keys is not None:
+        profile = ([k[0] for k in c.speed_keys], [k[1] for k in c.speed_keys])
+    try:
+        rig = CarRig(g, path, speed=c.speed, wheel_radius=c.wheel_radius,
+                     wheel_width=c.wheel_width, wheelbase=c.wheelbase, track=c.track,
+                     body_size=c.body_size, name=c.name, speed_profile=profile,
+                     wheel_spin_rate=c.wheel_spin_rate)
+    except ValueError as exc:
+        raise BuildError("car.speed_keys", str(exc)) from None
     g.add_driver(rig)
     ctx.extras["procedural_car"] = rig
     if c.draw_path:
