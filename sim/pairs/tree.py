@@ -24,6 +24,7 @@ import warp as wp
 
 MORTON_BITS = 10  # per axis, 30-bit codes
 STACK = 64
+BOUNDS_THREADS = 16384  # threads of the bounds reduction (each takes a strided slice)
 vec64i = wp.types.vector(length=STACK, dtype=wp.int32)
 
 
@@ -35,12 +36,22 @@ def _bounds_reset(bounds: wp.array[float]):
 
 
 @wp.kernel
-def _bounds(bodies: wp.array[wp.vec4], bounds: wp.array[float]):
-    i = wp.tid()
-    b = bodies[i]
+def _bounds(bodies: wp.array[wp.vec4], n: int, stride: int, bounds: wp.array[float]):
+    # each thread reduces a strided slice first: 6 same-address atomics per thread, not
+    # per body (min/max are order-independent, so the result is deterministic)
+    t = wp.tid()
+    lo = wp.vec3(3.0e38)
+    hi = wp.vec3(-3.0e38)
+    i = t
+    while i < n:
+        b = bodies[i]
+        p = wp.vec3(b[0], b[1], b[2])
+        lo = wp.min(lo, p)
+        hi = wp.max(hi, p)
+        i += stride
     for k in range(3):
-        wp.atomic_min(bounds, k, b[k])
-        wp.atomic_max(bounds, 3 + k, b[k])
+        wp.atomic_min(bounds, k, lo[k])
+        wp.atomic_max(bounds, 3 + k, hi[k])
 
 
 @wp.func
@@ -305,7 +316,8 @@ class BarnesHutTree:
         if n == 0:
             return
         wp.launch(_bounds_reset, dim=1, inputs=[self.bounds], device=d)
-        wp.launch(_bounds, dim=n, inputs=[bodies, self.bounds], device=d)
+        threads = min(n, BOUNDS_THREADS)
+        wp.launch(_bounds, dim=threads, inputs=[bodies, n, threads, self.bounds], device=d)
         wp.launch(_morton, dim=n, inputs=[bodies, self.bounds],
                   outputs=[self.keys, self.values], device=d)
         wp.utils.radix_sort_pairs(self.keys, self.values, n)
