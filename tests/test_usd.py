@@ -661,3 +661,28 @@ def test_meshes_without_vertex_colors_get_the_material_color(written):
     wheel = stage.GetPrimAtPath("/World/Prototypes/wheel/mesh")
     col = UsdGeom.PrimvarsAPI(wheel).GetPrimvar("displayColor").Get()
     assert tuple(col[0]) == pytest.approx((1, 0.5, 0))  # the "sparks" material's kd
+
+
+def test_held_values_across_a_resume_and_all_dead_frames(tmp_path):
+    path = tmp_path / "held.usdc"
+    n = 8
+    w = UsdWriter(path, fps=24, instancer=False)
+    for i in range(3):  # the camera stays put for frames 0..2
+        w.write(make_frame(i, points=[particle_set(n, np.ones(n, bool), i, name="p")]))
+    w.close()
+    w = UsdWriter(path, fps=24, resume=True, instancer=False)
+    cam = Camera(eye=(0, 5, 5))
+    w.write(make_frame(6, camera=cam,  # a gap (frames 3-5 not written) and everything dead
+                       points=[particle_set(n, np.zeros(n, bool), 6, name="p")]))
+    w.close()
+    stage = Usd.Stage.Open(str(path))
+    assert validate(stage).errors == []
+    ucam = UsdGeom.Camera(stage.GetPrimAtPath("/World/Camera"))
+    op = ucam.GetOrderedXformOps()[0]
+    assert op.GetTimeSamples() == [0, 5, 6]  # old pose held until frame 5, no smear
+    still = np.linalg.inv(look_at(Camera().eye, Camera().target, Camera().up))
+    np.testing.assert_allclose(np_matrix(ucam.ComputeLocalToWorldTransform(Usd.TimeCode(4))),
+                               still, atol=1e-9)
+    pts = UsdGeom.Points(stage.GetPrimAtPath("/World/p"))
+    assert len(pts.GetPointsAttr().Get(6)) == 0 and len(pts.GetIdsAttr().Get(6)) == 0
+    np.testing.assert_array_equal(np.array(pts.GetExtentAttr().Get(6)), np.zeros((2, 3)))

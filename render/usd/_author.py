@@ -62,8 +62,9 @@ class StageAuthor:
     """Writes frame payloads into ``stage``; keeps what it needs to write sparsely."""
 
     def __init__(self, stage: Usd.Stage, usd_path: Path, *, aspect: float = 16 / 9,
-                 instancer_threshold: int = 512):
+                 instancer_threshold: int = 512, resumed: bool = False):
         self.stage = stage
+        self.resumed = resumed
         self.dir = Path(usd_path).parent
         self.stem = Path(usd_path).stem
         self.aspect = aspect
@@ -74,8 +75,6 @@ class StageAuthor:
         self._materials: dict[str, str] = {}
         self._kd: dict[str, np.ndarray] = {}  # material -> (1, 3) kd: displayColor fallback
         self._graph = None
-        self._prev_t: int | None = None
-        self._lights_done = False
 
     # -- helpers -----------------------------------------------------------------------
     def _path_for(self, kind: str, name: str) -> str:
@@ -102,6 +101,10 @@ class StageAuthor:
                 return
             if lt_seen > lt_written:  # hold the old value up to the frame before the change
                 attr.Set(lval, Usd.TimeCode(lt_seen))
+        elif self.resumed:  # a reopened file: hold its last sample up to the frame before t
+            before = [s for s in attr.GetTimeSamples() if s < t]
+            if before and before[-1] < t - 1:
+                attr.Set(attr.Get(Usd.TimeCode(before[-1])), Usd.TimeCode(t - 1))
         attr.Set(value, Usd.TimeCode(t))
         self._last[key] = (cmp.copy() if isinstance(cmp, np.ndarray) else cmp, value, t, t)
 
@@ -148,7 +151,6 @@ class StageAuthor:
             self.lines(name, arrays, t)
         if item.get("graph") is not None:
             self.graph(item["graph"], t)
-        self._prev_t = t
 
     # -- look --------------------------------------------------------------------------
     def material(self, name: str, mat) -> str:

@@ -104,7 +104,8 @@ class UsdWriter:
             author.setup_stage(self.stage, self.fps)
             self._start = self._end = None
         self._author = author.StageAuthor(self.stage, self.path, aspect=aspect,
-                                          instancer_threshold=instancer_threshold)
+                                          instancer_threshold=instancer_threshold,
+                                          resumed=self._start is not None)
         self._sent_materials: set[str] = set()
         self._sent_meshes: set[str] = set()
         self._graph_sent = False
