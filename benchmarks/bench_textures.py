@@ -40,7 +40,7 @@ def _grid(aspect: float, z: float = 0.0):
     """The plane primitive stood up to face +z, scaled to cover the view."""
     from render import primitives as P
 
-    m = np.array([[aspect, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, z], [0, 0, 0, 1]], np.float64)
+    m = np.array([[aspect, 0, 0, 0], [0, 0, -1, 0], [0, 1, 0, z], [0, 0, 0, 1]], np.float64)
     return P.plane(2.0, subdivisions=8).transformed(m)
 
 
@@ -76,6 +76,15 @@ def _frame(kind: str, w: int, h: int, device, layers: int = 1):
     return Frame(0, 0.0, cam, lights, {"m": mat}, meshes=meshes, device=wp.get_device(device))
 
 
+def _covered(r, frame) -> None:
+    """Guard: the frame really covers the view (a culled grid would time an empty frame)."""
+    img = r.render(frame)
+    bg = np.round(255 * np.clip(np.asarray(frame.background), 0, 1) ** (1 / 2.2))
+    frac = np.mean(np.any(np.abs(img[..., :3].astype(float) - bg) > 8, axis=-1))
+    if frac < 0.95:
+        raise RuntimeError(f"benchmark frame covers only {frac:.0%} of the view")
+
+
 @benchmark("textures")
 def bench_textured_fragments(b: Bench) -> None:
     from render.raster import Rasterizer
@@ -84,11 +93,13 @@ def bench_textured_fragments(b: Bench) -> None:
     r = Rasterizer(w, h)
     frags = float(w * h)
     plain = _frame("plain", w, h, b.device)
+    _covered(r, plain)
     t_plain = b.time(lambda: r.render_device(plain))
     for kind, name in (("bilinear", "textured fragments bilinear"),
                        ("trilinear", "textured fragments trilinear"),
                        ("bump_env", "bump+env fragments")):
         f = _frame(kind, w, h, b.device)
+        _covered(r, f)
         t = b.time(lambda f=f: r.render_device(f))
         b.add(name, n=w * h, timing=t, work=frags, unit="fragments/s",
               baseline="untextured (same frame)", baseline_timing=t_plain,
@@ -103,6 +114,7 @@ def bench_blended_fragments(b: Bench) -> None:
     r = Rasterizer(w, h)
     opaque = _frame("plain", w, h, b.device, layers=LAYERS)
     blended = _frame("blended", w, h, b.device, layers=LAYERS)
+    _covered(r, opaque)
     t_op = b.time(lambda: r.render_device(opaque))
     t_bl = b.time(lambda: r.render_device(blended))
     b.add("blended fragments", n=w * h * LAYERS, timing=t_bl, work=float(w * h * LAYERS),
@@ -122,13 +134,13 @@ void main() { v_pos = in_pos; v_nrm = in_nrm; v_uv = in_uv * 8.0;
 _FS = """
 #version 330
 uniform sampler2D tex;
-uniform vec3 eye; uniform vec3 ldir; uniform vec3 lpos;
+uniform vec3 to_eye; uniform vec3 ldir; uniform vec3 lpos;  // orthographic: v constant
 in vec3 v_pos; in vec3 v_nrm; in vec2 v_uv;
 out vec4 f_color;
 void main() {
     vec4 t = texture(tex, v_uv);
     vec3 kd = vec3(0.8) * t.rgb, ka = vec3(0.2) * t.rgb, ks = vec3(0.3);
-    vec3 n = normalize(v_nrm), v = normalize(eye - v_pos);
+    vec3 n = normalize(v_nrm), v = to_eye;
     vec3 c = ka * 0.15;
     vec3 l = -ldir;
     c += kd * max(dot(n, l), 0.0) + ks * pow(max(dot(n, normalize(l + v)), 0.0), 32.0);
@@ -163,7 +175,7 @@ def bench_moderngl_textured(b: Bench) -> None:
         prog = ctx.program(vertex_shader=_VS, fragment_shader=_FS)
         view, proj = camera_matrices(frame.camera, w, h)
         prog["mvp"].write((proj @ view).astype("f4").T.tobytes())
-        prog["eye"].value = tuple(frame.camera.eye)
+        prog["to_eye"].value = tuple(float(x) for x in view[2, :3])  # -view direction
         d = np.asarray(frame.lights[1].direction, np.float64)
         prog["ldir"].value = tuple(d / np.linalg.norm(d))
         prog["lpos"].value = tuple(frame.lights[2].position)
@@ -182,9 +194,13 @@ def bench_moderngl_textured(b: Bench) -> None:
             return fbo.read(components=4)
 
         t_gl = b.time_host(gl_frame)
+        # same picture? GL wrote linear RGB into RGBA8; compare in linear units
+        gl_img = np.frombuffer(gl_frame(), np.uint8).reshape(h, w, 4)[::-1, :, :3] / 255.0
+        sw_img = r.draw(frame).resolve_linear()[..., :3]
+        diff = float(np.mean(np.abs(np.clip(sw_img, 0, 1) - gl_img)))
         b.add("moderngl textured", n=w * h, timing=t_gl, work=float(w * h), unit="fragments/s",
               baseline="software rasterizer trilinear (same frame)", baseline_timing=t_sw,
               resolution=f"{w}x{h}", gl=ctx.info.get("GL_RENDERER", "?"),
-              software_rate=float(w * h) / t_sw.median)
+              software_rate=float(w * h) / t_sw.median, mean_abs_diff_vs_software=diff)
     finally:
         ctx.release()
