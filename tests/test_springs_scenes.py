@@ -71,3 +71,50 @@ def test_flag_auto_substeps_keep_it_stable(run_scene):
     solver = shot.simulator.solver
     assert solver.inner_steps(shot.simulator.dt) > 1
     assert solver.max_dt < solver.springs.stable_dt(shot.model)
+
+
+def test_primitive_mesh_as_a_soft_balloon():
+    """A frontend-read mesh (render.primitives: UV seams duplicate vertices) welded into
+    one spring body drops on the ground and bounces without tearing."""
+    import sim
+    from render import primitives
+
+    mesh = primitives.sphere(0.3, segments=16, rings=8)
+    b = sim.ModelBuilder()
+    body = sim.add_mesh_springs(b, mesh.points + np.array([0.0, 0.6, 0.0], np.float32),
+                                mesh.indices, mass=0.5, stiffness=400.0, damping=0.5,
+                                bend_stiffness=40.0, weld=1e-4)
+    n = body.particles.stop - body.particles.start
+    assert n == 16 * 7 + 2  # seam and poles welded
+    b.add_ground(restitution=0.3, friction=0.5)
+    model = b.finalize("cpu")
+    s = sim.Simulator(model, sim.make_solver("springs_implicit", model), fps=30, substeps=2)
+    s.run(30)
+    x = s.state.particle_x.numpy()
+    e = sim.find_springs(model).spring_indices
+    rest = sim.find_springs(model).rest_length
+    strain = np.abs(np.linalg.norm(x[e[:, 0]] - x[e[:, 1]], axis=1) / rest - 1.0)
+    assert np.isfinite(x).all() and x[:, 1].min() >= 0.01 - 1e-4
+    assert strain.max() < 0.35  # squashed on landing, not torn
+    assert x[:, 1].mean() < 0.5  # it fell
+
+
+@pytest.mark.parametrize("name", ["pond_waves", "pendulum_chain"])
+def test_checkpoint_resume_is_bit_exact(tmp_path, name):
+    """Wave velocities live in state.extra and kinematic drivers depend only on time, so a
+    resumed run continues with the same bits (CPU)."""
+    a = render.load(f"scenes/{name}.toml", overrides=SCENES[name], device="cpu")
+    a.simulator.run(3)
+    path = a.simulator.save_checkpoint(tmp_path / "c.npz")
+    a.simulator.run(3)
+    b = render.load(f"scenes/{name}.toml", overrides=SCENES[name], device="cpu")
+    b.simulator.load_checkpoint(path)
+    b.simulator.run(3)
+    assert np.array_equal(a.simulator.state.particle_x.numpy(), b.simulator.state.particle_x.numpy())
+
+
+@pytest.mark.gpu
+@pytest.mark.parametrize("name", sorted(SCENES))
+def test_scene_runs_on_cuda_with_graphs(run_scene, name):
+    shot = run_scene(f"scenes/{name}.toml", frames=3, overrides=SCENES[name], device="cuda:0")
+    assert shot.simulator.use_graph

@@ -278,6 +278,7 @@ def add_mesh_springs(
     radius: float = 0.01,
     color=(0.7, 0.7, 0.9),
     velocity=(0.0, 0.0, 0.0),
+    weld: float = 0.0,
     name: str = "mesh",
     material: str | None = None,
 ) -> SpringBody:
@@ -285,12 +286,23 @@ def add_mesh_springs(
 
     The mesh comes as arrays (read files in the frontend, e.g. ``render.primitives.read_mesh``).
     ``bend_stiffness > 0`` adds a spring across every interior edge between the two opposite
-    vertices of its triangles.
+    vertices of its triangles. ``weld > 0`` first merges vertices closer than that [m]
+    (UV seams and STL-style meshes duplicate vertices, which would split the body); then
+    ``pinned`` and the visual refer to the welded vertices (``body.weld_map`` maps old
+    vertex -> new), and degenerate triangles are dropped.
     """
     pts = np.asarray(points, np.float64).reshape(-1, 3)
     tri = np.asarray(triangles, np.int64).reshape(-1, 3)
     if tri.size and (tri.min() < 0 or tri.max() >= len(pts)):
         raise ValueError(f"triangle indices must lie in [0, {len(pts)})")
+    weld_map = None
+    if weld > 0:
+        key = np.round(pts / weld).astype(np.int64)
+        _, first, weld_map = np.unique(key, axis=0, return_index=True, return_inverse=True)
+        weld_map = weld_map.reshape(-1)
+        pts = pts[first]
+        tri = weld_map[tri]
+        tri = tri[(tri[:, 0] != tri[:, 1]) & (tri[:, 1] != tri[:, 2]) & (tri[:, 0] != tri[:, 2])]
     idx, pinned_g = _add_block(builder, pts, mass, list(pinned), radius, color, velocity)
     sp = springs_of(builder)
     body = SpringBody(idx, pinned=pinned_g)
@@ -311,6 +323,7 @@ def add_mesh_springs(
                                           stiffness=bend_stiffness, damping=damping)
     body.visual = SpringMesh(name, idx.start, len(pts), tri.astype(np.int32), None, material,
                              double_sided=True)
+    body.weld_map = weld_map
     return body
 
 
