@@ -289,3 +289,56 @@ def test_blended_triangles_back_to_front(gl_ctx):
     lin = r.render_linear(fr)
     y, x = np.unravel_index(np.argmax(lin[..., 0] - lin[..., 2]), lin.shape[:2])
     assert lin[y, x, 0] > lin[y, x, 1] and lin[y, x, 0] > lin[y, x, 2]
+
+
+TEXTURE_CASES = [(w, f, sh) for w in ("repeat", "mirrored_repeat", "clamp_to_edge", "clamp_to_border")
+                 for f in ("nearest", "bilinear", "trilinear") for sh in (Shading.PHONG,)]
+TEXTURE_CASES += [("repeat", "trilinear", Shading.FLAT), ("repeat", "trilinear", Shading.GOURAUD),
+                  ("repeat", "bilinear", Shading.UNLIT)]
+
+
+@pytest.mark.parametrize("wrap,filt,shading", TEXTURE_CASES,
+                         ids=[f"{w}-{f}-{s.name.lower()}" for w, f, s in TEXTURE_CASES])
+def test_textured_quads_software_vs_gl(gl_ctx, wrap, filt, shading):
+    """Diffuse textures (the software's packed texels, wrap and filter arithmetic ported to
+    GLSL) on a receding ground plane with uvs scaled past [0, 1], semi-transparent texels."""
+    from render import textures
+
+    tex = textures.checker(32, squares=4, color0=(0.9, 0.7, 0.2, 1.0),
+                           color1=(0.1, 0.3, 0.8, 0.6), wrap_s=wrap, wrap_t=wrap, filter=filt,
+                           border=(1.0, 0.0, 0.0, 1.0))
+    fr = mesh_frame(shading, Reflection.BLINN_PHONG, LIGHTS["point"])
+    g = fr.materials["g"]
+    g.textures = {"diffuse": tex}
+    g.params = {"uv_scale": (3.0, 3.0), "uv_offset": (-1.0, -1.0)}
+    fr.materials["m"].textures = {"diffuse": tex}
+    a, _ = check(fr, gl_ctx)
+    plain = Rasterizer(W, H, samples=SAMPLES).render(
+        mesh_frame(shading, Reflection.BLINN_PHONG, LIGHTS["point"]))
+    assert (np.abs(a[..., :3].astype(int) - plain[..., :3]).max(-1) > 16).mean() > 0.2
+
+
+@pytest.mark.parametrize("mapping", ["planar", "cylindrical", "spherical", "box"])
+def test_two_part_mapping_software_vs_gl(gl_ctx, mapping):
+    from render import textures
+
+    fr = mesh_frame(Shading.PHONG, Reflection.BLINN_PHONG, LIGHTS["directional"])
+    m = fr.materials["m"]
+    m.textures = {"diffuse": textures.noise(32, filter="bilinear")}
+    m.params = {"mapping": mapping, "mapping_scale": 1.5}
+    a, _ = check(fr, gl_ctx)
+    plain = Rasterizer(W, H, samples=SAMPLES).render(
+        mesh_frame(Shading.PHONG, Reflection.BLINN_PHONG, LIGHTS["directional"]))
+    assert (np.abs(a[..., :3].astype(int) - plain[..., :3]).max(-1) > 16).mean() > 0.02
+
+
+def test_materials_gallery_software_vs_gl(gl_ctx):
+    """The shipped materials gallery: textures (all wraps and filters), cube-map reflection,
+    bump and normal maps, blended sprites and glass."""
+    import render
+
+    fr = render.load("materials_gallery", device="cpu", frames=0).frame()
+    assert any(fr.material(m.material).textures for m in fr.meshes)
+    for kind in ("diffuse", "environment", "height", "normal"):
+        assert any(kind in fr.material(m.material).textures for m in fr.meshes), kind
+    check(fr, gl_ctx)

@@ -122,12 +122,3 @@ def test_derived_normals_match_analytic(gl_ctx):
                                                             with_normals=False), mat, [light]))
     assert np.abs(a - b).max() < 0.02
     assert a[..., 0].max() > 0.3
-
-
-def test_textured_material_warns_and_draws_untextured(gl_ctx):
-    m = primitives.mesh_drawable("s", primitives.sphere(0.8), material="m")
-    mat = Material(kd=(0.3, 0.2, 0.1), shading=Shading.UNLIT, textures={"diffuse": object()})
-    r = GLRenderer(W, H, ctx=gl_ctx)
-    with pytest.warns(UserWarning, match="not drawn yet"):
-        img = r.render_linear(mesh_frame(m, mat, []))
-    assert img[H // 2, W // 2, :3] == pytest.approx([0.3, 0.2, 0.1], abs=1e-6)

@@ -42,9 +42,9 @@ vec3 safe_normalize(vec3 a) {{
     return l > 0.0 ? a / l : vec3(0.0);
 }}
 
-vec3 light_contribution(int k, vec3 p, vec3 n, vec3 v, vec3 kd) {{
+vec3 light_contribution(int k, vec3 p, vec3 n, vec3 v, vec3 kd, vec3 ka) {{
     int kind = light_kind[k];
-    vec3 amb = m_ka * light_ambient[k];
+    vec3 amb = ka * light_ambient[k];
     if (kind == LIGHT_AMBIENT) return amb;
     vec3 l = -light_direction[k];
     float att = 1.0;
@@ -76,11 +76,13 @@ vec3 light_contribution(int k, vec3 p, vec3 n, vec3 v, vec3 kd) {{
     return amb + (diff + spec) * (att * spot);
 }}
 
-vec3 shade(vec3 p, vec3 n, vec3 v, vec3 kd) {{
+vec3 shade_ka(vec3 p, vec3 n, vec3 v, vec3 kd, vec3 ka) {{
     vec3 c = m_emission;
-    for (int k = 0; k < n_lights; ++k) c += light_contribution(k, p, n, v, kd);
+    for (int k = 0; k < n_lights; ++k) c += light_contribution(k, p, n, v, kd, ka);
     return c;
 }}
+
+vec3 shade(vec3 p, vec3 n, vec3 v, vec3 kd) {{ return shade_ka(p, n, v, kd, m_ka); }}
 
 uniform vec3 eye;
 uniform int ortho;
@@ -205,6 +207,8 @@ MESH_VS = HEADER + LIGHTING + """
 in vec3 in_position;
 in vec3 in_normal;
 in vec3 in_color;
+in vec2 in_uv;
+in vec3 in_tangent;
 in vec4 in_inst0;   // per-instance world matrix columns (identity without instancing)
 in vec4 in_inst1;
 in vec4 in_inst2;
@@ -215,6 +219,11 @@ uniform int shading;
 out vec3 g_position;
 out vec3 g_normal;
 out vec3 g_color;   // base color (Phong, flat) or lit color (Gouraud)
+out vec3 g_base;
+out vec2 g_uv;
+out vec3 g_mpos;    // model-space position and normal (two-part mapping)
+out vec3 g_mnrm;
+out vec3 g_wtan;    // world tangent (zero when the mesh has none)
 void main() {
     mat4 m = mat4(in_inst0, in_inst1, in_inst2, in_inst3) * model;
     vec4 wpos = m * vec4(in_position, 1.0);
@@ -223,8 +232,13 @@ void main() {
     g_position = p;
     g_normal = n;
     g_color = in_color;
+    g_base = in_color;
     if (shading == 1) g_color = shade(p, n, view_vector(p), in_color);
     else if (shading == 3) g_color = in_color + m_emission;
+    g_uv = in_uv;
+    g_mpos = in_position;
+    g_mnrm = in_normal;
+    g_wtan = mat3(m) * in_tangent;
     gl_Position = vp * wpos;
 }
 """
@@ -234,20 +248,33 @@ MESH_GS = HEADER + LIGHTING + """
 layout(triangles) in;
 layout(triangle_strip, max_vertices = 3) out;
 uniform int shading;
+uniform int two_sided;
 in vec3 g_position[];
 in vec3 g_normal[];
 in vec3 g_color[];
-uniform int two_sided;
+in vec3 g_base[];
+in vec2 g_uv[];
+in vec3 g_mpos[];
+in vec3 g_mnrm[];
+in vec3 g_wtan[];
 out vec3 v_position;
 out vec3 v_normal;
 out vec3 v_color;
+out vec3 v_base;
+out vec2 v_uv;
+out vec3 v_mpos;
+out vec3 v_mnrm;
+out vec3 v_wtan;
 flat out vec3 v_flat_back;  // flat shade of the back side (two-sided drawing flips n)
+flat out vec3 v_centroid;   // flat: where the polygon is lit, its face normal, mean base
+flat out vec3 v_face_n;
+flat out vec3 v_flat_base;
 void main() {
     vec3 fc = vec3(0.0), bc = vec3(0.0);
+    vec3 p = (g_position[0] + g_position[1] + g_position[2]) / 3.0;
+    vec3 n = safe_normalize(cross(g_position[1] - g_position[0], g_position[2] - g_position[0]));
+    vec3 kd = (g_color[0] + g_color[1] + g_color[2]) / 3.0;
     if (shading == 0) {
-        vec3 p = (g_position[0] + g_position[1] + g_position[2]) / 3.0;
-        vec3 n = safe_normalize(cross(g_position[1] - g_position[0], g_position[2] - g_position[0]));
-        vec3 kd = (g_color[0] + g_color[1] + g_color[2]) / 3.0;
         fc = shade(p, n, view_vector(p), kd);
         if (two_sided != 0) bc = shade(p, -n, view_vector(p), kd);
     }
@@ -256,6 +283,14 @@ void main() {
         v_normal = g_normal[i];
         v_flat_back = bc;
         v_color = shading == 0 ? fc : g_color[i];
+        v_base = g_base[i];
+        v_uv = g_uv[i];
+        v_mpos = g_mpos[i];
+        v_mnrm = g_mnrm[i];
+        v_wtan = g_wtan[i];
+        v_centroid = p;
+        v_face_n = n;
+        v_flat_base = kd;
         gl_Position = gl_in[i].gl_Position;
         EmitVertex();
     }
@@ -263,7 +298,198 @@ void main() {
 }
 """
 
-MESH_FS = HEADER + LIGHTING + """
+# Texture sampling, two-part mapping, environment and bump mapping: a port of
+# render/raster/_texture.py (same packed texels, same wrap / filter arithmetic). The
+# packed texel array lives in an RGBA32F texture TEX_ROW texels wide; per-texture and
+# per-level tables in an integer texture.
+TEXTURING = """
+#define TEX_ROW 4096
+uniform sampler2D texels;      // packed texels: index k at (k % TEX_ROW, k / TEX_ROW)
+uniform isampler2D tex_meta;   // row 0: (first_level, level_count, wrap_s, wrap_t) per texture
+                               // row 1: (filter, 0, 0, 0) per texture
+                               // row 2: (offset, width, height, 0) per level
+uniform sampler2D tex_border;  // row 0: border color per texture
+uniform int textured;
+uniform int tex_diffuse;
+uniform int tex_height;
+uniform int tex_normal;
+uniform int tex_env;
+uniform float reflectivity;
+uniform float bump_scale;
+uniform int mapping;           // 0 uv, 1 planar, 2 cylindrical, 3 spherical, 4 box
+uniform vec3 mapping_center;
+uniform float mapping_scale;
+uniform vec4 uv_transform;     // (scale u, scale v, offset u, offset v)
+const float TWO_PI = 6.283185307179586;
+const float PI = 3.141592653589793;
+
+ivec4 meta(int row, int i) { return texelFetch(tex_meta, ivec2(i, row), 0); }
+
+int floordiv(int i, int n) { return int(floor(float(i) / float(n))); }
+
+int wrap_index(int i, int n, int mode) {
+    if (mode == 0) return i - n * floordiv(i, n);
+    if (mode == 1) {
+        int p = 2 * n;
+        int r = i - p * floordiv(i, p);
+        if (r >= n) r = p - 1 - r;
+        return r;
+    }
+    if (mode == 2) return clamp(i, 0, n - 1);
+    if (i < 0 || i >= n) return -1;
+    return i;
+}
+
+vec4 fetch(int tid, int level, int i, int j) {
+    ivec4 lv = meta(2, level);
+    ivec4 t = meta(0, tid);
+    int ii = wrap_index(i, lv.y, t.z);
+    int jj = wrap_index(j, lv.z, t.w);
+    if (ii < 0 || jj < 0) return texelFetch(tex_border, ivec2(tid, 0), 0);
+    int k = lv.x + jj * lv.y + ii;
+    return texelFetch(texels, ivec2(k % TEX_ROW, k / TEX_ROW), 0);
+}
+
+vec4 sample_level(int tid, int level, float u, float v, int linear) {
+    int lv = meta(0, tid).x + level;
+    ivec4 L = meta(2, lv);
+    float w = float(L.y), h = float(L.z);
+    if (linear == 0) return fetch(tid, lv, int(floor(u * w)), int(floor(v * h)));
+    float x = u * w - 0.5, y = v * h - 0.5;
+    float x0 = floor(x), y0 = floor(y);
+    float a = x - x0, b = y - y0;
+    int i = int(x0), j = int(y0);
+    vec4 c00 = fetch(tid, lv, i, j), c10 = fetch(tid, lv, i + 1, j);
+    vec4 c01 = fetch(tid, lv, i, j + 1), c11 = fetch(tid, lv, i + 1, j + 1);
+    return (c00 * (1.0 - a) + c10 * a) * (1.0 - b) + (c01 * (1.0 - a) + c11 * a) * b;
+}
+
+float level_of_detail(int tid, vec2 duvdx, vec2 duvdy) {
+    ivec4 L = meta(2, meta(0, tid).x);
+    float w = float(L.y), h = float(L.z);
+    float ax = duvdx.x * w, ay = duvdx.y * h, bx = duvdy.x * w, by = duvdy.y * h;
+    float rho2 = max(ax * ax + ay * ay, bx * bx + by * by);
+    if (rho2 <= 1.0) return 0.0;
+    return 0.5 * log2(rho2);
+}
+
+vec4 sample_tex(int tid, vec2 uv, vec2 duvdx, vec2 duvdy) {
+    int f = meta(1, tid).x;
+    if (f == 0) return sample_level(tid, 0, uv.x, uv.y, 0);
+    if (f == 1) return sample_level(tid, 0, uv.x, uv.y, 1);
+    float lam = level_of_detail(tid, duvdx, duvdy);
+    float top = float(meta(0, tid).y - 1);
+    if (lam <= 0.0 || top <= 0.0) return sample_level(tid, 0, uv.x, uv.y, 1);
+    lam = min(lam, top);
+    float d0 = floor(lam);
+    float fr = lam - d0;
+    int k0 = int(d0);
+    int k1 = min(k0 + 1, int(top));
+    vec4 c0 = sample_level(tid, k0, uv.x, uv.y, 1);
+    if (fr <= 0.0) return c0;
+    return c0 * (1.0 - fr) + sample_level(tid, k1, uv.x, uv.y, 1) * fr;
+}
+
+vec3 cube_face_st(vec3 r) {  // (face, s, t), faces +X -X +Y -Y +Z -Z
+    float ax = abs(r.x), ay = abs(r.y), az = abs(r.z);
+    float face = 0.0, sc = 0.0, tc = 0.0, ma = 1.0;
+    if (ax >= ay && ax >= az) {
+        ma = ax;
+        if (r.x >= 0.0) { face = 0.0; sc = -r.z; tc = -r.y; } else { face = 1.0; sc = r.z; tc = -r.y; }
+    } else if (ay >= az) {
+        ma = ay;
+        if (r.y >= 0.0) { face = 2.0; sc = r.x; tc = r.z; } else { face = 3.0; sc = r.x; tc = -r.z; }
+    } else {
+        ma = az;
+        if (r.z >= 0.0) { face = 4.0; sc = r.x; tc = -r.y; } else { face = 5.0; sc = -r.x; tc = -r.y; }
+    }
+    ma = max(ma, 1.0e-20);
+    return vec3(face, 0.5 * (sc / ma + 1.0), 0.5 * (tc / ma + 1.0));
+}
+
+vec4 sample_cube(int face0, vec3 r) {
+    vec3 f = cube_face_st(r);
+    return sample_level(face0 + int(f.x), 0, f.y, f.z, 1);
+}
+
+vec2 map_uv(int mode, vec3 q, vec3 nrm, float scale) {
+    if (mode == 1) return vec2(0.5 + q.x * scale, 0.5 - q.z * scale);
+    if (mode == 2 || mode == 3) {
+        float u = atan(-q.z, q.x) / TWO_PI;
+        if (u < 0.0) u += 1.0;
+        if (mode == 2) return vec2(u, 0.5 - q.y * scale);
+        float r = max(length(q), 1.0e-20);
+        return vec2(u, acos(clamp(q.y / r, -1.0, 1.0)) / PI);
+    }
+    int a = 0;
+    if (abs(nrm.y) > abs(nrm.x) && abs(nrm.y) >= abs(nrm.z)) a = 1;
+    else if (abs(nrm.z) > abs(nrm.x) && abs(nrm.z) > abs(nrm.y)) a = 2;
+    return vec2(0.5 + q[(a + 1) % 3] * scale, 0.5 - q[(a + 2) % 3] * scale);
+}
+
+vec2 fragment_uv(vec2 uv_in, vec3 mpos, vec3 face_n) {
+    vec2 uv = mapping == 0 ? uv_in : map_uv(mapping, mpos - mapping_center, face_n, mapping_scale);
+    return vec2(uv.x * uv_transform.x + uv_transform.z, uv.y * uv_transform.y + uv_transform.w);
+}
+
+float round_away(float x) { return sign(x) * floor(abs(x) + 0.5); }
+
+vec2 uv_delta(vec2 d) {  // u modulo 1 for the wrapping mappings (no mip spike at the seam)
+    if (mapping == 2 || mapping == 3) {
+        float su = uv_transform.x;
+        d.x = d.x - su * round_away(d.x / max(abs(su), 1.0e-20));
+    }
+    return d;
+}
+
+// (t, b) with ok in .w of t; see tangent_frame in _texture.py
+bool tangent_frame(vec3 n, vec3 dpdx, vec3 dpdy, vec2 duvdx, vec2 duvdy, vec3 mesh_t,
+                   out vec3 t, out vec3 b) {
+    t = vec3(0.0); b = vec3(0.0);
+    float det = duvdx.x * duvdy.y - duvdy.x * duvdx.y;
+    if (abs(det) < 1.0e-20) return false;
+    vec3 pu = (dpdx * duvdy.y - dpdy * duvdx.y) / det;
+    vec3 pv = (dpdy * duvdx.x - dpdx * duvdy.x) / det;
+    vec3 tt = pu;
+    if (dot(mesh_t, mesh_t) > 1.0e-16) tt = mesh_t;
+    tt = tt - n * dot(n, tt);
+    float lt = length(tt);
+    if (lt < 1.0e-20) return false;
+    t = tt / lt;
+    b = cross(n, t);
+    if (dot(b, pv) < 0.0) b = -b;
+    return true;
+}
+
+vec3 perturb_normal(vec2 uv, vec3 n, vec3 t, vec3 b) {
+    vec3 nt = vec3(0.0, 0.0, 1.0);
+    float k = bump_scale;
+    if (tex_height >= 0) {
+        ivec4 L = meta(2, meta(0, tex_height).x);
+        float du = 1.0 / float(L.y), dv = 1.0 / float(L.z);
+        float hu = (sample_level(tex_height, 0, uv.x + du, uv.y, 1).x
+                    - sample_level(tex_height, 0, uv.x - du, uv.y, 1).x) / (2.0 * du);
+        float hv = (sample_level(tex_height, 0, uv.x, uv.y + dv, 1).x
+                    - sample_level(tex_height, 0, uv.x, uv.y - dv, 1).x) / (2.0 * dv);
+        nt = vec3(-k * hu, -k * hv, 1.0);
+    } else if (tex_normal >= 0) {
+        vec4 c = sample_level(tex_normal, 0, uv.x, uv.y, 1);
+        nt = vec3((2.0 * c.x - 1.0) * k, (2.0 * c.y - 1.0) * k, 2.0 * c.z - 1.0);
+    }
+    return safe_normalize(t * nt.x + b * nt.y + n * nt.z);
+}
+"""
+
+MESH_FS = HEADER + """
+#extension GL_ARB_derivative_control : enable
+#ifdef GL_ARB_derivative_control
+#define DFDX dFdxFine
+#define DFDY dFdyFine
+#else
+#define DFDX dFdx
+#define DFDY dFdy
+#endif
+""" + LIGHTING + TEXTURING + """
 uniform int shading;
 uniform int two_sided;
 uniform int blended;
@@ -271,11 +497,67 @@ uniform int premultiplied;  // fragments leave as (alpha rgb, alpha)
 in vec3 v_position;
 in vec3 v_normal;
 in vec3 v_color;
+in vec3 v_base;
+in vec2 v_uv;
+in vec3 v_mpos;
+in vec3 v_mnrm;
+in vec3 v_wtan;
 flat in vec3 v_flat_back;
+flat in vec3 v_centroid;
+flat in vec3 v_face_n;
+flat in vec3 v_flat_base;
 out vec4 f_color;
-// Hooks for the mapping issue (textures, cube maps, bump maps) go here: sample the maps
-// and replace kd / n before shade().
+
+vec4 shade_textured() {
+    // p, n, v as the software pipeline computes them (flat: centroid and face normal)
+    bool flat_ = shading == 0;
+    vec3 p = flat_ ? v_centroid : v_position;
+    vec3 n = flat_ ? v_face_n : normalize(v_normal);
+    if (two_sided != 0 && !gl_FrontFacing) n = -n;
+    vec3 v = view_vector(p);
+    vec3 base = flat_ ? v_flat_base : v_base;
+    vec3 face_n = mapping == 4 ? v_mnrm : vec3(0.0, 1.0, 0.0);
+    vec2 uv = fragment_uv(v_uv, v_mpos, face_n);
+    // the software takes forward differences to the next sample right and below; fine
+    // derivatives are those on even pixels (backward on odd ones), and GL's y runs up
+    vec2 duvdx = uv_delta(DFDX(uv));
+    vec2 duvdy = uv_delta(-DFDY(uv));
+    vec3 dpdx = DFDX(v_position);
+    vec3 dpdy = -DFDY(v_position);
+    float alpha = m_alpha;
+    vec3 tint = vec3(1.0);
+    vec3 ka = m_ka;
+    if (tex_diffuse >= 0) {
+        vec4 c = sample_tex(tex_diffuse, uv, duvdx, duvdy);  // premultiplied
+        tint = c.a > 1.0e-6 ? c.rgb / c.a : vec3(0.0);
+        alpha = alpha * c.a;
+        base = base * tint;
+        ka = m_ka * tint;
+    }
+    vec3 ns = n;
+    if (tex_height >= 0 || tex_normal >= 0) {
+        vec3 t, b;
+        if (tangent_frame(n, dpdx, dpdy, duvdx, duvdy, v_wtan, t, b))
+            ns = perturb_normal(uv, n, t, b);
+    }
+    vec3 rgb;
+    if (shading == 1) rgb = v_color * tint;
+    else if (shading == 3) rgb = base + m_emission;
+    else rgb = shade_ka(p, ns, v, base, ka);
+    if (tex_env >= 0) {
+        vec4 e = sample_cube(tex_env, ns * (2.0 * dot(ns, v)) - v);
+        rgb = rgb * (1.0 - reflectivity) + e.rgb * reflectivity;
+    }
+    if (premultiplied != 0) rgb = rgb * alpha;
+    return vec4(rgb, alpha);
+}
+
 void main() {
+    if (textured != 0 || premultiplied != 0) {
+        vec4 c = shade_textured();
+        f_color = vec4(c.rgb, blended != 0 ? c.a : 1.0);
+        return;
+    }
     vec3 rgb = v_color;
     if (shading == 2) {
         vec3 n = normalize(v_normal);
@@ -284,7 +566,6 @@ void main() {
     } else if (shading == 0 && two_sided != 0 && !gl_FrontFacing) {
         rgb = v_flat_back;
     }
-    if (blended != 0 && premultiplied != 0) rgb *= m_alpha;
     f_color = vec4(rgb, blended != 0 ? m_alpha : 1.0);  // opaque surfaces store alpha 1
 }
 """

@@ -163,12 +163,14 @@ class _MeshSlot:
         self.col = GeometryBuffer(ctx, wp.vec3, interop=interop)
         self.idx = GeometryBuffer(ctx, wp.int32, interop=interop)
         self.inst = GeometryBuffer(ctx, wp.mat44, interop="off")
+        self.uv = GeometryBuffer(ctx, wp.vec2, interop=interop)
+        self.tan = GeometryBuffer(ctx, wp.vec3, interop=interop)
         self.key = None
         self.idx_src = None
         self.normals_cache = None
 
     def buffers(self):
-        return (self.pos, self.nrm, self.col, self.idx)
+        return (self.pos, self.nrm, self.col, self.idx, self.uv, self.tan)
 
 
 class GLRenderer:
@@ -207,6 +209,9 @@ class GLRenderer:
         self._line_slots: dict[str, list] = {}
         self._ones = {}
         self._warned: set[str] = set()
+        self._binder = None
+        self._packed = None
+        self.texels_tex = self.meta_tex = self.border_tex = None
 
     def _create_targets(self) -> None:
         ctx = self.ctx
@@ -304,8 +309,8 @@ class GLRenderer:
         key = (n, dtype, value, str(device))
         if key not in self._ones:
             self._ones = {k: v for k, v in self._ones.items() if k[0] == n}  # bounded cache
-            if dtype is wp.vec3:
-                self._ones[key] = wp.array(np.tile(_f4(value), (n, 1)), dtype=wp.vec3, device=device)
+            if dtype in (wp.vec2, wp.vec3):
+                self._ones[key] = wp.array(np.tile(_f4(value), (n, 1)), dtype=dtype, device=device)
             else:
                 self._ones[key] = wp.full(n, value, dtype=dtype, device=device)
         return self._ones[key]
@@ -402,6 +407,11 @@ class GLRenderer:
         if slot.idx_src is not mesh.indices:  # topology is static unless the array changes
             slot.idx.upload(mesh.indices)
             slot.idx_src = mesh.indices
+        dev = mesh.points.device
+        slot.uv.upload(mesh.uvs if mesh.uvs is not None else
+                       self._constant(nv, wp.vec2, (0.0, 0.0), dev))
+        slot.tan.upload(mesh.tangents if mesh.tangents is not None else
+                        self._constant(nv, wp.vec3, (0.0, 0.0, 0.0), dev))
         if mesh.instances is not None:
             inst = mesh.instances.numpy().reshape(-1, 4, 4)
         else:
@@ -412,6 +422,8 @@ class GLRenderer:
                 (slot.pos.buffer, "3f", "in_position"),
                 (slot.nrm.buffer, "3f", "in_normal"),
                 (slot.col.buffer, "3f", "in_color"),
+                (slot.uv.buffer, "2f", "in_uv"),
+                (slot.tan.buffer, "3f", "in_tangent"),
                 (slot.inst.buffer, "4f 4f 4f 4f/i", "in_inst0", "in_inst1", "in_inst2", "in_inst3"),
             ], index_buffer=slot.idx.buffer, index_element_size=4)
             slot.key = (nv, ni)
@@ -425,15 +437,10 @@ class GLRenderer:
         prog = self.mesh_prog
         self._set_camera(prog, frame, view, proj)
         self._set_lights(prog, frame.lights)
+        tex_fields = self._bind_textures(frame)
         items = []
         for mesh in frame.meshes:
             mat = frame.material(mesh.material)
-            if mat.textures and mat.name not in self._warned:
-                self._warned.add(mat.name)
-                warnings.warn(f"GL renderer: the maps of material '{mat.name}' "
-                              f"({', '.join(sorted(mat.textures))}) are not drawn yet (texture, "
-                              "cube and bump mapping are software-only for now); drawn "
-                              "untextured", stacklevel=3)
             blend = gl_blend(mat)
             if (blend is not None) != blended:
                 continue
@@ -447,6 +454,8 @@ class GLRenderer:
         for k, vao, first, count in runs:
             mesh, mat, blend, slot, ni, ninst = items[k]
             self._set_material(prog, mat)
+            for name, value in tex_fields[mat.name].items():
+                self._set(prog, name, value)
             self._set(prog, "model", _mat_bytes(mesh.world))
             self._set(prog, "shading", int(mat.shading))
             self._set(prog, "two_sided", 0 if mat.cull_backfaces else 1)
@@ -471,6 +480,64 @@ class GLRenderer:
         self.ctx.disable(_BLEND)
         self.ctx.disable(_CULL_FACE)
         self.fbo.depth_mask = True
+
+    def _bind_textures(self, frame: Frame) -> dict:
+        """Pack the maps of the frame's mesh materials exactly as the software rasterizer
+        does (its TextureBinder: same texel array, ids, wrap / filter codes), upload them
+        when they change, and return each material's texture uniforms by name."""
+        from ..raster._shading import make_material
+        from ..raster._texture import TextureBinder
+
+        names = list(dict.fromkeys(m.material for m in frame.meshes))
+        mats = [frame.material(n) for n in names]
+        structs = [make_material(m) for m in mats]
+        if self._binder is None:
+            self._binder = TextureBinder("cpu")
+        packed = self._binder.bind(mats, structs)
+        if packed is not self._packed:
+            self._upload_textures(packed)
+            self._packed = packed
+        self.texels_tex.use(location=1)
+        self.meta_tex.use(location=2)
+        self.border_tex.use(location=3)
+        fields = {}
+        for name, st in zip(names, structs):
+            fields[name] = {
+                "texels": 1, "tex_meta": 2, "tex_border": 3,
+                "textured": int(st.textured), "tex_diffuse": int(st.tex_diffuse),
+                "tex_height": int(st.tex_height), "tex_normal": int(st.tex_normal),
+                "tex_env": int(st.tex_env), "reflectivity": float(st.reflectivity),
+                "bump_scale": float(st.bump_scale), "mapping": int(st.mapping),
+                "mapping_center": tuple(map(float, st.mapping_center)),
+                "mapping_scale": float(st.mapping_scale),
+                "uv_transform": tuple(map(float, st.uv_transform)),
+                "premultiplied": int(st.premultiplied),
+            }
+        return fields
+
+    def _upload_textures(self, t) -> None:
+        for old in (self.texels_tex, self.meta_tex, self.border_tex):
+            if old is not None:
+                old.release()
+        texels = t.texels.numpy().astype(np.float32).reshape(-1, 4)
+        row = 4096  # TEX_ROW of the shader
+        rows = max(1, -(-len(texels) // row))
+        pad = np.zeros((rows * row, 4), np.float32)
+        pad[: len(texels)] = texels
+        self.texels_tex = self.ctx.texture((row, rows), 4, pad.tobytes(), dtype="f4")
+        first, count = t.first_level.numpy(), t.level_count.numpy()
+        ws, wt, filt = t.wrap_s.numpy(), t.wrap_t.numpy(), t.filter.numpy()
+        off, lw, lh = t.level_offset.numpy(), t.level_width.numpy(), t.level_height.numpy()
+        n = max(len(first), len(off))
+        meta = np.zeros((3, n, 4), np.int32)
+        meta[0, : len(first)] = np.stack([first, count, ws, wt], 1)
+        meta[1, : len(filt), 0] = filt
+        meta[2, : len(off)] = np.stack([off, lw, lh, np.zeros_like(off)], 1)
+        self.meta_tex = self.ctx.texture((n, 3), 4, meta.tobytes(), dtype="i4")
+        border = np.ascontiguousarray(t.border.numpy().astype(np.float32).reshape(-1, 4))
+        self.border_tex = self.ctx.texture((len(border), 1), 4, border.tobytes(), dtype="f4")
+        for tex in (self.texels_tex, self.meta_tex, self.border_tex):
+            tex.filter = (0x2600, 0x2600)  # NEAREST: read with texelFetch only
 
     def _blend_order(self, items, vp: np.ndarray) -> list:
         """Runs (item, vao, first index, index count) of the blended triangles sorted back
@@ -519,6 +586,8 @@ class GLRenderer:
                     (slot.pos.buffer, "3f", "in_position"),
                     (slot.nrm.buffer, "3f", "in_normal"),
                     (slot.col.buffer, "3f", "in_color"),
+                    (slot.uv.buffer, "2f", "in_uv"),
+                    (slot.tan.buffer, "3f", "in_tangent"),
                     (slot.inst.buffer, "4f 4f 4f 4f/i", "in_inst0", "in_inst1", "in_inst2",
                      "in_inst3"),
                 ], index_buffer=slot.sorted_idx.buffer, index_element_size=4)
