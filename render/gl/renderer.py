@@ -728,5 +728,5 @@ def _release_slot(slot) -> None:
         b.release()
 
 
-__all__ = ["GLRenderer", "GLUnavailable", "gl_blend", "BLEND_FACTORS", "BLEND_EQUATIONS",
-           "vertex_normals"]
+__all__ = ["GLRenderer", "GLUnavailable", "gl_blend", "BlendState", "BLEND_FACTORS",
+           "BLEND_EQUATIONS", "vertex_normals"]
