@@ -47,8 +47,8 @@ def bench_gl_vs_software(b: Bench) -> None:
     sw = Rasterizer(w, h, samples=s)
     for n in b.sizes([10**3, 10**4, 10**5], smoke=[200]):
         frame = particle_frame(n, b.device)
-        t_gl = b.time(lambda: gl.render(frame))
-        t_sw = b.time(lambda: sw.render(frame))
+        t_gl = b.time(lambda f=frame: gl.render(f))
+        t_sw = b.time(lambda f=frame: sw.render(f))
         b.add("gl render particles", n=n, timing=t_gl, work=1.0, unit="frames/s",
               baseline="software rasterizer", baseline_timing=t_sw, resolution=f"{w}x{h}x{s}",
               geometry=gl.geometry_path()["path"], gl=gl_name,

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .frame import Frame, LightKind, MeshDrawable, PointSetDrawable
+from .frame import Frame, LightKind, MeshDrawable
 
 KEYS = [
     ("space", "pause / play"),
@@ -119,8 +119,9 @@ class Preview:
         >>> p.record("/tmp/demo_preview.gif", frames=3)   # doctest: +SKIP
     """
 
-    def __init__(self, shot, *, off_screen: bool = False, window_size: tuple[int, int] | None = None,
-                 point_style: str = "spheres", show_keys: bool = True, out_dir: Path | None = None):
+    def __init__(self, shot, *, off_screen: bool = False,
+                 window_size: tuple[int, int] | None = None, point_style: str = "spheres",
+                 show_keys: bool = True, out_dir: Path | None = None):
         if off_screen and not os.environ.get("DISPLAY"):
             # VTK's wheels try X first and warn; headless, go straight to EGL
             os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
@@ -304,7 +305,7 @@ class Preview:
                 v.poly.GetPoints().Modified()
                 v.poly.Modified()
             if mesh.instances is not None or v.instances == 1:
-                for a, m in zip(v.actors, self._instances(mesh)):
+                for a, m in zip(v.actors, self._instances(mesh), strict=False):
                     a.user_matrix = m
         self._status.SetText(0, f"frame {frame.index}  t = {frame.time:.3f} s"
                              f"{'' if self.playing else '  (paused)'}")

@@ -14,10 +14,24 @@ import numpy as np
 import pytest
 import warp as wp
 
-from render.frame import (Camera, Frame, Light, LightKind, Material, PointSetDrawable,
-                          Reflection, Shading)
-from render.gl import (BLEND_EQUATIONS, BLEND_FACTORS, COPY, GLRenderer, GLUnavailable,
-                       create_context, gl_blend)
+from render.frame import (
+    Camera,
+    Frame,
+    Light,
+    LightKind,
+    Material,
+    PointSetDrawable,
+    Reflection,
+)
+from render.gl import (
+    BLEND_EQUATIONS,
+    BLEND_FACTORS,
+    COPY,
+    GLRenderer,
+    GLUnavailable,
+    create_context,
+    gl_blend,
+)
 from render.raster import Rasterizer
 
 W, H = 64, 48
@@ -207,11 +221,13 @@ def test_blend_factors_map_to_gl_constants():
                    params={"blend_alpha": ("ONE", "ZERO"), "blend_equation_alpha": "max",
                            "blend_color": (0.1, 0.2, 0.3, 0.4)})
     st = gl_blend(sep)
-    assert st.func == (moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA, moderngl.ONE, moderngl.ZERO)
+    assert st.func == (moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA, moderngl.ONE,
+                       moderngl.ZERO)
     assert st.equation == (moderngl.FUNC_ADD, moderngl.MAX) and st.color == (0.1, 0.2, 0.3, 0.4)
     for name, value in BLEND_FACTORS.items():
         assert getattr(moderngl, name, value) == value  # moderngl lacks the CONSTANT_* names
-    assert BLEND_FACTORS["CONSTANT_COLOR"] == 0x8001 and BLEND_FACTORS["SRC_ALPHA_SATURATE"] == 0x0308
+    assert BLEND_FACTORS["CONSTANT_COLOR"] == 0x8001
+    assert BLEND_FACTORS["SRC_ALPHA_SATURATE"] == 0x0308
     assert BLEND_EQUATIONS["max"] == moderngl.MAX and BLEND_EQUATIONS["min"] == moderngl.MIN
     assert gl_blend(Material()) is None
     assert gl_blend(Material(blend=("SRC_ALPHA", "ONE"))).additive

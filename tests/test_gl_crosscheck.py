@@ -10,8 +10,16 @@ import pytest
 import warp as wp
 
 from render import primitives
-from render.frame import (Camera, Frame, Light, LightKind, Material, PointSetDrawable,
-                          Reflection, Shading)
+from render.frame import (
+    Camera,
+    Frame,
+    Light,
+    LightKind,
+    Material,
+    PointSetDrawable,
+    Reflection,
+    Shading,
+)
 from render.gl import GLRenderer, create_context
 from render.raster import Rasterizer
 
@@ -291,7 +299,8 @@ def test_blended_triangles_back_to_front(gl_ctx):
     assert lin[y, x, 0] > lin[y, x, 1] and lin[y, x, 0] > lin[y, x, 2]
 
 
-TEXTURE_CASES = [(w, f, sh) for w in ("repeat", "mirrored_repeat", "clamp_to_edge", "clamp_to_border")
+WRAPS = ("repeat", "mirrored_repeat", "clamp_to_edge", "clamp_to_border")
+TEXTURE_CASES = [(w, f, sh) for w in WRAPS
                  for f in ("nearest", "bilinear", "trilinear") for sh in (Shading.PHONG,)]
 TEXTURE_CASES += [("repeat", "trilinear", Shading.FLAT), ("repeat", "trilinear", Shading.GOURAUD),
                   ("repeat", "bilinear", Shading.UNLIT)]

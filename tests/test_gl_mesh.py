@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import warp as wp
 
 from render import primitives
 from render.frame import Camera, Frame, Light, LightKind, Material, Shading

@@ -7,7 +7,6 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-import warp as wp
 
 import render
 from render import primitives
@@ -31,7 +30,7 @@ def test_cli_off_screen_gif_frames_differ(tmp_path):
     assert rc == 0
     frames = iio.imread(tmp_path / "demo.gif", index=None)
     assert frames.shape[0] == 3 and frames.shape[1:3] == (64, 96)
-    for a, b in zip(frames[:-1], frames[1:]):
+    for a, b in zip(frames[:-1], frames[1:], strict=True):
         assert np.abs(a.astype(int) - b.astype(int)).sum() > 0  # the particles moved
 
 
@@ -57,7 +56,8 @@ def test_long_run_updates_in_place(demo_preview):
         assert v.points.__array_interface__["data"][0] == ptr  # same VTK memory
         assert v.poly.GetPoints().GetData() is vtk_data  # same vtkFloatArray
         # the VTK dataset shows exactly the simulator's positions of this frame
-        assert np.array_equal(np.asarray(v.poly.points), pv_.shot.simulator.state.particle_x.numpy())
+        x = pv_.shot.simulator.state.particle_x.numpy()
+        assert np.array_equal(np.asarray(v.poly.points), x)
         if i in (0, 199):
             seen[i] = pv_.plotter.screenshot(return_img=True)  # really rendered
         if i == 20:
@@ -138,6 +138,7 @@ def test_mesh_updates_and_wireframe():
         p.toggle_wireframe()
         assert v.actors[0].prop.style.lower() == "wireframe"
         # smooth-shaded with the scene material's color (sRGB-encoded)
-        assert np.allclose(v.actors[0].prop.color.float_rgb, linear_to_srgb8((0.8, 0.3, 0.2)) / 255.0, atol=1e-2)
+        want = linear_to_srgb8((0.8, 0.3, 0.2)) / 255.0
+        assert np.allclose(v.actors[0].prop.color.float_rgb, want, atol=1e-2)
     finally:
         p.close()

@@ -5,9 +5,16 @@
 
 from ._context import GLUnavailable, create_context
 from .interop import COPY, INTEROP, GeometryBuffer, interop_report
-from .renderer import (BLEND_EQUATIONS, BLEND_FACTORS, BlendState, GLRenderer, gl_blend,
-                       vertex_normals)
+from .renderer import (
+                       BLEND_EQUATIONS,
+                       BLEND_FACTORS,
+                       BlendState,
+                       GLRenderer,
+                       gl_blend,
+                       vertex_normals,
+)
 
-__all__ = ["GLRenderer", "GLUnavailable", "create_context", "gl_blend", "BlendState", "BLEND_FACTORS",
+__all__ = ["GLRenderer", "GLUnavailable", "create_context", "gl_blend", "BlendState",
+           "BLEND_FACTORS",
            "BLEND_EQUATIONS", "GeometryBuffer", "interop_report", "INTEROP", "COPY",
            "vertex_normals"]

@@ -153,7 +153,7 @@ flat in vec3 v_color;
 flat in float v_opacity;
 uniform int additive;     // 1: additive pass (blend ONE, ONE; no depth write)
 uniform int unlit;        // additive unlit sparks: color + emission
-uniform int src_factor;   // additive source factor: 0 zero 1 one 2 alpha 3 const color 4 const alpha
+uniform int src_factor;   // additive Fs: 0 zero, 1 one, 2 alpha, 3 const color, 4 const alpha
 uniform vec4 blend_const;
 out vec4 f_color;
 
@@ -395,13 +395,16 @@ vec3 cube_face_st(vec3 r) {  // (face, s, t), faces +X -X +Y -Y +Z -Z
     float face = 0.0, sc = 0.0, tc = 0.0, ma = 1.0;
     if (ax >= ay && ax >= az) {
         ma = ax;
-        if (r.x >= 0.0) { face = 0.0; sc = -r.z; tc = -r.y; } else { face = 1.0; sc = r.z; tc = -r.y; }
+        if (r.x >= 0.0) { face = 0.0; sc = -r.z; tc = -r.y; }
+        else { face = 1.0; sc = r.z; tc = -r.y; }
     } else if (ay >= az) {
         ma = ay;
-        if (r.y >= 0.0) { face = 2.0; sc = r.x; tc = r.z; } else { face = 3.0; sc = r.x; tc = -r.z; }
+        if (r.y >= 0.0) { face = 2.0; sc = r.x; tc = r.z; }
+        else { face = 3.0; sc = r.x; tc = -r.z; }
     } else {
         ma = az;
-        if (r.z >= 0.0) { face = 4.0; sc = r.x; tc = -r.y; } else { face = 5.0; sc = -r.x; tc = -r.y; }
+        if (r.z >= 0.0) { face = 4.0; sc = r.x; tc = -r.y; }
+        else { face = 5.0; sc = -r.x; tc = -r.y; }
     }
     ma = max(ma, 1.0e-20);
     return vec3(face, 0.5 * (sc / ma + 1.0), 0.5 * (tc / ma + 1.0));

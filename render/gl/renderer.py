@@ -16,7 +16,7 @@ import numpy as np
 import warp as wp
 
 from ..camera import camera_matrices
-from ..frame import Frame, LightKind, Material, MeshDrawable, Reflection, Shading
+from ..frame import Frame, Material, MeshDrawable, Reflection, Shading
 from . import _shaders as S
 from ._context import GLUnavailable, create_context
 from .interop import GeometryBuffer, interop_report
@@ -354,7 +354,7 @@ class GLRenderer:
             if additive:
                 srcs.append(pts.opacity if pts.opacity is not None else
                             self._constant(cap, wp.float32, 1.0, dev))
-            for buf, arr in zip(bufs, srcs):
+            for buf, arr in zip(bufs, srcs, strict=False):
                 buf.upload(arr, start=pts.start, count=n)
             if not additive:  # the attribute must hold n values: keep the last ones
                 bufs[4]._reserve(n)
@@ -501,7 +501,7 @@ class GLRenderer:
         self.meta_tex.use(location=2)
         self.border_tex.use(location=3)
         fields = {}
-        for name, st in zip(names, structs):
+        for name, st in zip(names, structs, strict=True):
             fields[name] = {
                 "texels": 1, "tex_meta": 2, "tex_border": 3,
                 "textured": int(st.textured), "tex_diffuse": int(st.tex_diffuse),
@@ -543,7 +543,7 @@ class GLRenderer:
         """Runs (item, vao, first index, index count) of the blended triangles sorted back
         to front by mean window depth (host work: blended geometry is small, glass panes)."""
         keys, owner, tri = [], [], []
-        for k, (mesh, _m, _b, slot, ni, ninst) in enumerate(items):
+        for k, (mesh, _m, _b, _slot, _ni, ninst) in enumerate(items):
             if ninst != 1 or mesh.instances is not None:
                 continue
             p = mesh.points.numpy().astype(np.float32)
@@ -566,7 +566,7 @@ class GLRenderer:
         starts = np.r_[0, cuts]
         ends = np.r_[cuts, len(owner)]
         per_mesh: dict[int, list] = {}
-        for a, b in zip(starts, ends):
+        for a, b in zip(starts, ends, strict=True):
             k = int(owner[a])
             lst = per_mesh.setdefault(k, [])
             first = sum(len(x) for x in lst)
@@ -628,7 +628,8 @@ class GLRenderer:
 
     def _draw(self, frame: Frame) -> None:
         ctx = self.ctx
-        if getattr(frame, "hidden_surface", "zbuffer") != "zbuffer" and "painter" not in self._warned:
+        painter = getattr(frame, "hidden_surface", "zbuffer") != "zbuffer"
+        if painter and "painter" not in self._warned:
             self._warned.add("painter")
             warnings.warn("GL renderer: hidden_surface = 'painter' is software-only; "
                           "the GL renderer z-buffers", stacklevel=3)
