@@ -30,7 +30,7 @@ import numpy as np
 __all__ = ["Texture", "CubeMap", "load_texture", "load_cube_map", "checker", "noise",
            "bake", "mip_chain", "sky_cube_map", "srgb_to_linear", "linear_to_srgb",
            "planar_uv", "cylindrical_uv", "spherical_uv", "box_uv", "map_uvs",
-           "compute_tangents", "cube_face_texel", "height_to_normal", "bricks", "WRAP_MODES", "FILTERS", "MAPPINGS",
+           "compute_tangents", "with_tangents", "cube_face_texel", "height_to_normal", "bricks", "WRAP_MODES", "FILTERS", "MAPPINGS",
            "CUBE_FACES"]
 
 WRAP_MODES = ("repeat", "mirrored_repeat", "clamp_to_edge", "clamp_to_border")
@@ -523,3 +523,28 @@ def compute_tangents(points, normals, uvs, indices) -> np.ndarray:
         t[bad] = alt
         ln[bad] = np.linalg.norm(alt, axis=1)
     return (t / ln[:, None]).astype(np.float32)
+
+
+def with_tangents(mesh):
+    """Give a :class:`render.frame.MeshDrawable` per-vertex tangents from its uvs (host
+    computation, :func:`compute_tangents`), so bump / normal maps get a smooth frame
+    instead of the per-triangle one the fragment stage derives. Returns ``mesh``."""
+    import warp as wp
+
+    if mesh.uvs is None:
+        raise ValueError(f"mesh {mesh.name!r} has no uvs to compute tangents from")
+    pts = mesh.points.numpy()
+    idx = mesh.indices.numpy()
+    if mesh.normals is not None:
+        nrm = mesh.normals.numpy()
+    else:  # area-weighted face normals summed per vertex
+        tri = idx.reshape(-1, 3)
+        fn = np.cross(pts[tri[:, 1]] - pts[tri[:, 0]], pts[tri[:, 2]] - pts[tri[:, 0]])
+        nrm = np.zeros_like(pts)
+        for k in range(3):
+            np.add.at(nrm, tri[:, k], fn)
+        nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-20)
+    t = compute_tangents(pts, nrm, mesh.uvs.numpy(), idx)
+    mesh.tangents = wp.array(t, dtype=wp.vec3, device=mesh.points.device)
+    return mesh
+

@@ -86,6 +86,71 @@ def test_normal_map_of_the_ramp_matches_the_height_map():
     np.testing.assert_allclose(b[inner, inner], a[inner, inner], atol=2e-4)
 
 
+def test_mesh_tangents_give_the_same_bump_on_a_plane_and_a_close_one_on_a_sphere():
+    """Per-vertex tangents from uvs (with_tangents) vs the per-fragment frame from the
+    screen-space derivatives: identical where uvs are affine (a plane), close on a sphere."""
+    k = 0.5
+    mat = _diffuse("m", textures={"height": T.noise(64, octaves=3, seed=1)},
+                   params={"bump_scale": k})
+    lights = _sun((-0.3, -1.0, 0.2))
+    cam = Camera(eye=(0.0, 1.8, 2.4), target=(0.0, 0.0, 0.0))
+    for shape, tol_mean in ((P.plane(2.0, subdivisions=2), 1e-5), (P.sphere(1.0), 0.01)):
+        a = P.mesh_drawable("m", shape, material="m")
+        b = T.with_tangents(P.mesh_drawable("m", shape, material="m"))
+        assert b.tangents is not None
+        ia = Rasterizer(48, 48).draw(_frame([a], [mat], lights, cam)).resolve_linear()
+        ib = Rasterizer(48, 48).draw(_frame([b], [mat], lights, cam)).resolve_linear()
+        cov = ia[..., 0] > 0.01
+        assert cov.mean() > 0.2
+        assert np.abs(ia - ib)[cov].mean() < tol_mean
+        assert np.abs(ia - ib)[cov].max() < 0.15
+
+
+def test_software_trilinear_matches_moderngl():
+    """An independent implementation of the same filtering: Mesa's / the driver's
+    LINEAR_MIPMAP_LINEAR on the same textured grid, same lighting (benchmarks' scene)."""
+    moderngl = pytest.importorskip("moderngl")
+    from benchmarks import bench_textures as BT
+    from render.camera import camera_matrices
+
+    try:
+        ctx = moderngl.create_standalone_context(backend="egl", require=330)
+    except Exception as exc:  # no EGL here: nothing to compare against
+        pytest.skip(f"no EGL context: {exc}")
+    w, h = 96, 64
+    frame = BT._frame("trilinear", w, h, "cpu")
+    sw = np.clip(Rasterizer(w, h).draw(frame).resolve_linear()[..., :3], 0, 1)
+    try:
+        t = frame.materials["m"].textures["diffuse"]
+        tex = ctx.texture((t.width, t.height), 4,
+                          np.ascontiguousarray(t.premultiplied(), np.float32).tobytes(),
+                          dtype="f4")
+        tex.build_mipmaps()
+        tex.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
+        prog = ctx.program(vertex_shader=BT._VS, fragment_shader=BT._FS)
+        view, proj = camera_matrices(frame.camera, w, h)
+        prog["mvp"].write((proj @ view).astype("f4").T.tobytes())
+        prog["to_eye"].value = tuple(float(x) for x in view[2, :3])
+        d = np.asarray(frame.lights[1].direction, np.float64)
+        prog["ldir"].value = tuple(d / np.linalg.norm(d))
+        prog["lpos"].value = tuple(frame.lights[2].position)
+        grid = BT._grid(w / h)
+        data = np.hstack([grid.points, grid.normals, grid.uvs]).astype("f4")
+        vao = ctx.vertex_array(prog, [(ctx.buffer(data.tobytes()), "3f 3f 2f", "in_pos",
+                                       "in_nrm", "in_uv")],
+                               ctx.buffer(grid.indices.astype("i4").tobytes()))
+        fbo = ctx.simple_framebuffer((w, h), components=4)
+        fbo.use()
+        tex.use(0)
+        fbo.clear(0.0, 0.0, 0.0, 1.0)
+        vao.render()
+        gl = np.frombuffer(fbo.read(components=4), np.uint8).reshape(h, w, 4)[::-1, :, :3] / 255.
+    finally:
+        ctx.release()
+    diff = np.abs(sw - gl)
+    assert diff.mean() < 2.0 / 255 and np.quantile(diff, 0.99) < 8.0 / 255
+
+
 def test_uvs_are_interpolated_perspective_correctly():
     """A floor seen in perspective with a texture whose red channel is u: every pixel reads
     the u of the floor point its ray hits (screen-linear interpolation would not)."""
