@@ -358,3 +358,23 @@ def test_self_repulsion_stops_cloth_passing_through_cloth(repel):
         assert y.min() > 1.0 + 0.03  # resting on the lower sheet, at least half the thickness
     else:
         assert y.max() < 1.0  # fell straight through
+
+
+@pytest.mark.parametrize("angle_deg", [0.0, 50.0])
+def test_cloth_air_pressure_on_a_plate(angle_deg):
+    """A flat cloth at rest in a wind at angle a to its normal: the air pushes along the
+    normal with 1/2 rho C A (w cos a)^2 in total (gusts off)."""
+    w, rho, cf = 4.0, 1.2, 0.9
+    a = math.radians(angle_deg)
+    b = sim.ModelBuilder(gravity=(0.0, 0.0, 0.0))
+    body = sim.add_cloth_grid(b, corner=(0, 0, 0), edge_u=(0.8, 0, 0), edge_v=(0, 0.5, 0),
+                              resolution=(9, 6), mass=0.1)
+    air = sim.add_cloth_air(b, body, density=rho, coefficient=cf,
+                            wind=(w * math.sin(a), 0.0, w * math.cos(a)))
+    model = b.finalize("cpu")
+    st = model.state()
+    f = wp.zeros(model.particle_count, dtype=wp.vec3, device="cpu")
+    air.apply(model, st, f)
+    total = f.numpy().sum(0)
+    expect = 0.5 * rho * cf * 0.8 * 0.5 * (w * math.cos(a)) ** 2  # normal = +z
+    np.testing.assert_allclose(total, [0.0, 0.0, expect], rtol=1e-5, atol=1e-7)

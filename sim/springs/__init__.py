@@ -3,6 +3,7 @@ surfaces, their solvers (``springs``: fused semi-implicit Euler; ``springs_impli
 Baraff-Witkin implicit Euler with conjugate gradients) and the engine's normals module
 (face and smooth vertex normals used by every renderer)."""
 
+from .aero import ClothAir, add_cloth_air
 from .builders import (
     KinematicDriver,
     LinearMotion,
@@ -24,6 +25,7 @@ from .visuals import SpringLines, SpringMesh
 from .waves import WaveSurface, add_wave_surface
 
 __all__ = [
+    "ClothAir",
     "KinematicDriver",
     "LinearMotion",
     "NormalWeighting",
@@ -37,6 +39,7 @@ __all__ = [
     "Springs",
     "VertexNormals",
     "WaveSurface",
+    "add_cloth_air",
     "add_cloth_grid",
     "add_kinematic_driver",
     "add_mesh_springs",

@@ -624,3 +624,46 @@ def self_repulsion(
                 vn = wp.dot(vi - v[j], n)
                 f = f + n * (stiffness * (thickness - l) - damping * wp.min(vn, 0.0))
     forces[i] = forces[i] + f
+
+
+# -- cloth aerodynamics: pressure drag on the faces ---------------------------------------------
+@wp.kernel
+def cloth_air(
+    # Model:
+    offsets: wp.array[wp.int32],  # vertex -> adjacent-face CSR (sim.springs.normals)
+    corners: wp.array[wp.vec2i],
+    start: int,  # first particle of the mesh
+    half_rho_c: float,  # 0.5 * air density [kg/m^3] * pressure coefficient
+    wind: wp.vec3,  # mean air velocity [m/s]
+    gust: wp.vec3,  # gust amplitude [m/s]
+    gust_omega: float,  # [rad/s]
+    # State in:
+    time: wp.array[wp.float64],
+    x: wp.array[wp.vec3],
+    v: wp.array[wp.vec3],
+    # Out (accumulated):
+    forces: wp.array[wp.vec3],
+):
+    """Each face feels F = -1/2 rho C A (v_rel . n) |v_rel . n| n (air pushing on the face
+    along its normal; v_rel = face velocity - wind); a vertex takes a third of each of its
+    faces' forces, gathered in the CSR order (no atomics). The wind gusts with
+    sin(omega t) read from the device clock, so it runs inside CUDA graphs."""
+    t = wp.tid()
+    i = start + t
+    tt = float(time[0])
+    air = wind + gust * wp.sin(gust_omega * tt) + wp.vec3(gust[2], 0.0, -gust[0]) * (
+        0.5 * wp.sin(1.7 * gust_omega * tt + 1.0))
+    xi = x[i]
+    vi = v[i]
+    f = wp.vec3(0.0)
+    for e in range(offsets[t], offsets[t + 1]):
+        bc = corners[e]
+        b = start + bc[0]
+        c = start + bc[1]
+        n2a = wp.cross(x[b] - xi, x[c] - xi)  # |n2a| = 2 A
+        ln = wp.length(n2a)
+        if ln > 0.0:
+            n = n2a / ln
+            vn = wp.dot((vi + v[b] + v[c]) * (1.0 / 3.0) - air, n)
+            f = f - n * (half_rho_c * 0.5 * ln * vn * wp.abs(vn) / 3.0)
+    forces[i] = forces[i] + f

@@ -15,6 +15,7 @@ import numpy as np
 from pydantic import Field, field_validator
 
 from ..schema import BuildContext, BuildError, Section, register_section
+from .aero import add_cloth_air
 from .builders import (
     LinearMotion,
     Oscillation,
@@ -46,6 +47,17 @@ class MotionSection(Section):
         if self.type == "linear":
             return LinearMotion(self.velocity)
         return Oscillation(self.amplitude, self.frequency, float(np.deg2rad(self.phase)))
+
+
+class AirSection(Section):
+    """Air pushing on the cloth's faces (pressure drag along the normals): what makes a
+    flag flap. Independent of the particle drag of [forces]."""
+
+    wind: Vec3 = Field((0.0, 0.0, 0.0), description="mean air velocity [m/s]")
+    gust: Vec3 = Field((0.0, 0.0, 0.0), description="gust amplitude [m/s]")
+    gust_frequency: float = Field(0.5, ge=0, description="[Hz]")
+    density: float = Field(1.2, ge=0, description="air density [kg/m^3]")
+    coefficient: float = Field(1.0, ge=0, description="pressure coefficient C")
 
 
 class _Body(Section):
@@ -82,6 +94,7 @@ class ClothSection(_Body):
                                           description="(iu, iv) grid points to pin")
     pin_edge: Literal["u_min", "u_max", "v_min", "v_max"] | None = None
     color: Color = (0.8, 0.3, 0.3)
+    air: AirSection | None = Field(None, description="wind pressure on the faces")
 
     @field_validator("resolution")
     @classmethod
@@ -212,6 +225,10 @@ def _build_cloth(items: list[ClothSection], ctx: BuildContext) -> None:
         except ValueError as exc:
             raise BuildError(key, str(exc)) from None
         _animate(body, c, key, ctx)
+        if c.air is not None:
+            a = c.air
+            add_cloth_air(ctx.builder, body, density=a.density, coefficient=a.coefficient,
+                          wind=a.wind, gust=a.gust, gust_frequency=a.gust_frequency)
         _register(body, ctx)
 
 
