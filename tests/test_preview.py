@@ -142,3 +142,23 @@ def test_mesh_updates_and_wireframe():
         assert np.allclose(v.actors[0].prop.color.float_rgb, want, atol=1e-2)
     finally:
         p.close()
+
+
+def test_mp4_and_gaussian_points(tmp_path):
+    import imageio.v3 as iio
+
+    from render.cli import main
+
+    rc = main(["preview", "demo", "--off-screen", "--frames", "2", "--out", str(tmp_path),
+               "--video", "mp4", "--points", "gaussian", "--device", "cpu",
+               "--resolution", "64x48", *sum((["--set", s] for s in TINY), [])])
+    assert rc == 0
+    frames = iio.imread(tmp_path / "demo.mp4", index=None)
+    assert frames.shape[0] == 2 and frames.std() > 0
+
+
+def test_bad_output_suffix_is_a_clear_error(demo_preview, tmp_path):
+    with pytest.raises(ValueError, match=r"\.gif or \.mp4"):
+        demo_preview.record(tmp_path / "x.avi", frames=1)
+    with pytest.raises(ValueError, match="point_style"):
+        Preview(demo_preview.shot, off_screen=True, point_style="cubes")
