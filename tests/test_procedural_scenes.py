@@ -35,12 +35,25 @@ def test_fountain_scene(run_scene):
     assert em.counters(shot.simulator.state) == (300, 0)
 
 
-def test_flock_scene(run_scene):
+def test_flock_scene_draws_birds_along_their_velocity(run_scene):
     shot = run_scene("flock", frames=2, overrides=["flock.count=200"])
     f = shot.frame()
-    assert f.points[0].size == 200
-    v = np.linalg.norm(shot.simulator.state.particle_v.numpy(), axis=1)
-    assert v.max() < 5.5
+    birds = [m for m in f.meshes if m.name == "flock"]
+    assert len(birds) == 1 and birds[0].instances.shape[0] == 200
+    st = shot.simulator.state
+    x, v = st.particle_x.numpy(), st.particle_v.numpy()
+    assert np.linalg.norm(v, axis=1).max() < 5.5
+    M = birds[0].instances.numpy().reshape(-1, 4, 4)
+    np.testing.assert_allclose(M[:, :3, 3], x, atol=1e-6)  # each bird sits on its agent
+    fwd = M[:, :3, 1] / np.linalg.norm(M[:, :3, 1], axis=1, keepdims=True)
+    np.testing.assert_allclose(fwd, v / np.linalg.norm(v, axis=1, keepdims=True), atol=1e-5)
+    np.testing.assert_allclose(np.linalg.norm(M[:, :3, 1], axis=1), 0.3, rtol=1e-5)
+    assert np.all(np.linalg.det(M[:, :3, :3]) > 0)  # right-handed: no mirrored birds
+
+
+def test_flock_points_option(run_scene):
+    shot = run_scene("flock", frames=1, overrides=["flock.count=50", "flock.draw=points"])
+    assert shot.frame().points[0].size == 50
 
 
 def test_forest_scene_instances_branches_over_the_terrain(run_scene):

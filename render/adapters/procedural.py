@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from sim.procedural.boids import BirdsVisual
 from sim.procedural.emitters import Emitter
 from sim.procedural.scenegraph import SceneGraph
 from sim.procedural.schema import PathVisual
@@ -42,6 +43,19 @@ def _(obj: Emitter, model, state, ctx) -> list:
         start=obj.start,
         count=obj.capacity,
     )]
+
+
+@drawables_for.register
+def _(obj: BirdsVisual, model, state, ctx) -> list:
+    key = f"procedural.birds.{id(obj)}"
+    mesh = ctx.cache.get(key)
+    if mesh is None:
+        mesh = primitives.mesh_drawable(obj.name, primitives.cone(1.0, 1.0, segments=6),
+                                        device=model.device, material=obj.material or "default")
+        mesh.instances = wp.zeros(obj.flock.count, dtype=wp.mat44, device=model.device)
+        ctx.cache[key] = mesh
+    obj.matrices(model, state, mesh.instances)
+    return [mesh]
 
 
 @drawables_for.register

@@ -56,3 +56,40 @@ def gather_matrices(
 ):
     k = wp.tid()
     dst[k] = src[index[k]]
+
+
+@wp.kernel
+def heading_matrices(
+    start: int,
+    x: wp.array[wp.vec3],
+    v: wp.array[wp.vec3],
+    alive: wp.array[wp.int32],
+    length: float,  # [m] along the velocity
+    width: float,  # [m] across
+    height: float,  # [m] up
+    out: wp.array[wp.mat44],
+):
+    """Instance matrices that turn a unit prototype (+y axis) along each agent's velocity
+    (a bird, a fish): columns (right, forward, up) scaled by (width, length, height); dead
+    agents get a zero matrix (collapsed, not drawn)."""
+    k = wp.tid()
+    i = start + k
+    if alive[i] == 0:
+        out[k] = wp.mat44(0.0)
+        return
+    f = v[i]
+    if wp.length(f) < 1.0e-9:
+        f = wp.vec3(1.0, 0.0, 0.0)
+    f = wp.normalize(f)
+    r = wp.cross(f, wp.vec3(0.0, 1.0, 0.0))
+    if wp.length(r) < 1.0e-6:
+        r = wp.vec3(1.0, 0.0, 0.0)
+    r = wp.normalize(r)
+    u = wp.cross(r, f)
+    p = x[i]
+    out[k] = wp.mat44(
+        r[0] * width, f[0] * length, u[0] * height, p[0],
+        r[1] * width, f[1] * length, u[1] * height, p[1],
+        r[2] * width, f[2] * length, u[2] * height, p[2],
+        0.0, 0.0, 0.0, 1.0,
+    )

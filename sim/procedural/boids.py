@@ -118,6 +118,33 @@ class Boids:
                   outputs=[forces], device=model.device)
 
 
+@dataclass
+class BirdsVisual:
+    """Draw a flock as instances of a cone turned along each agent's velocity.
+
+    Attributes:
+        flock: The :class:`Boids`.
+        size: Body length [m] (width 0.5 size, height 0.2 size).
+        material: Material name.
+    """
+
+    name: str
+    flock: Boids
+    size: float = 0.25
+    material: str | None = None
+
+    def matrices(self, model, state, out: wp.array) -> wp.array:
+        """Fill ``out`` (``wp.array(mat44)``, one per agent) on the device (launch only)."""
+        from . import _graph_kernels as GK
+
+        s = self.size
+        wp.launch(GK.heading_matrices, dim=self.flock.count,
+                  inputs=[self.flock.start, state.particle_x, state.particle_v,
+                          state.particle_alive, s, 0.5 * s, 0.2 * s],
+                  outputs=[out], device=model.device)
+        return out
+
+
 def order_parameter(v: np.ndarray) -> float:
     """|mean(v / |v|)|: 1 for a perfectly aligned flock, ~1/sqrt(N) for random headings."""
     v = np.asarray(v, np.float64)

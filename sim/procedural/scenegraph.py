@@ -101,10 +101,10 @@ class Prototype:
 
     Attributes:
         name: ASCII name ("wheel", "branch", ...).
-        shape: Primitive kind the frontend builds: "cylinder" (unit radius, unit height
-            along +y from y = 0 to 1), "cube" (unit edge, centred), "sphere" (unit
-            radius), "cone" (unit radius, unit height from y = 0), or "mesh" (``points`` /
-            ``indices`` given).
+        shape: Primitive kind the frontend builds, all centred on the origin: "cylinder"
+            (unit radius, unit height along +y), "cube" (unit edge), "sphere" (unit
+            radius), "cone" (unit radius, unit height, apex at +y), or "mesh" (``points``
+            / ``indices`` given).
         material: Material name in the look.
         points, indices: Host arrays for shape "mesh".
     """

@@ -20,7 +20,7 @@ from pydantic import Field, field_validator
 from ..core.visuals import ParticleGroup
 from ..schema import BuildContext, BuildError, Section, register_section
 from .animation import INTERPOLATIONS, CarRig, Channel, CurvePath, LookAt
-from .boids import Boids, BoidsConfig
+from .boids import BirdsVisual, Boids, BoidsConfig
 from .emitters import Emitter, EmitterConfig
 from .lsystem import LSystem, add_to_graph, turtle
 from .scenegraph import CameraNode, Prototype, SceneGraph, quat_from_axis_angle
@@ -176,6 +176,9 @@ class FlockSection(Section):
     mass: float = Field(1.0, gt=0)
     particle_radius: float = Field(0.05, gt=0)
     color: RGB = (0.15, 0.15, 0.2)
+    draw: Literal["points", "birds"] = Field(
+        "points", description="spheres, or cones turned along each agent's velocity")
+    bird_size: float = Field(0.25, gt=0, description="body length of a drawn bird [m]")
     material: str | None = None
 
     _v_name = field_validator("name")(classmethod(lambda cls, v: _ascii(v)))
@@ -202,7 +205,10 @@ def _build_flock(f: FlockSection | None, ctx: BuildContext) -> None:
                       f.center, f.home_radius, f.home, f.max_accel)
     flock = Boids(ctx.builder, x, d * f.speed, cfg, mass=f.mass, radius=f.particle_radius,
                   color=f.color, name=f.name)
-    ctx.visuals.append(ParticleGroup(f.name, flock.start, flock.count, f.material))
+    if f.draw == "birds":
+        ctx.visuals.append(BirdsVisual(f.name, flock, f.bird_size, f.material))
+    else:
+        ctx.visuals.append(ParticleGroup(f.name, flock.start, flock.count, f.material))
     ctx.extras["procedural_flock"] = flock
 
 
