@@ -30,8 +30,8 @@ import numpy as np
 __all__ = ["Texture", "CubeMap", "load_texture", "load_cube_map", "checker", "noise",
            "bake", "mip_chain", "sky_cube_map", "srgb_to_linear", "linear_to_srgb",
            "planar_uv", "cylindrical_uv", "spherical_uv", "box_uv", "map_uvs",
-           "compute_tangents", "with_tangents", "cube_face_texel", "height_to_normal", "bricks", "WRAP_MODES", "FILTERS", "MAPPINGS",
-           "CUBE_FACES"]
+           "compute_tangents", "with_tangents", "cube_face_texel", "height_to_normal",
+           "bricks", "read_image_float", "WRAP_MODES", "FILTERS", "MAPPINGS", "CUBE_FACES"]
 
 WRAP_MODES = ("repeat", "mirrored_repeat", "clamp_to_edge", "clamp_to_border")
 FILTERS = ("nearest", "bilinear", "trilinear")
@@ -51,7 +51,7 @@ def linear_to_srgb(c: np.ndarray) -> np.ndarray:
     return np.where(c <= 0.0031308, 12.92 * c, 1.055 * c ** (1.0 / 2.4) - 0.055)
 
 
-# -- textures ---------------------------------------------------------------------------------------
+# -- textures --------------------------------------------------------------------------------------
 def _check(value, allowed, what):
     v = str(value).lower()
     if v not in allowed:
@@ -165,7 +165,7 @@ class CubeMap:
         return self.faces[0].width
 
 
-# -- files ------------------------------------------------------------------------------------------
+# -- files -----------------------------------------------------------------------------------------
 def _imageio():
     try:
         import imageio.v3 as iio
@@ -265,7 +265,7 @@ def bake(tex: Texture, path, *, bits: int = 8) -> Path:
     return path
 
 
-# -- mip chains --------------------------------------------------------------------------------------
+# -- mip chains ------------------------------------------------------------------------------------
 def mip_chain(level0: np.ndarray) -> list[np.ndarray]:
     """Levels by 2x2 box filtering down to 1 x 1: texel (i, j) of level k+1 is the mean of
     texels (2i..2i+1, 2j..2j+1) of level k. An odd size halves by floor and its last row
@@ -290,7 +290,7 @@ def _halve(a: np.ndarray, axis: int) -> np.ndarray:
     return np.moveaxis(out, 0, axis)
 
 
-# -- procedural textures --------------------------------------------------------------------------------
+# -- procedural textures ---------------------------------------------------------------------------
 def checker(width: int = 64, height: int | None = None, *, squares: int | tuple = 8,
             color0=(0.9, 0.9, 0.9), color1=(0.1, 0.1, 0.1), **params) -> Texture:
     """A checkerboard of ``squares`` cells per side (colors linear RGB or RGBA)."""
@@ -382,7 +382,7 @@ def height_to_normal(height: Texture, scale: float = 1.0) -> Texture:
                    name=f"{height.name}_normal")
 
 
-# -- cube maps -----------------------------------------------------------------------------------------
+# -- cube maps -------------------------------------------------------------------------------------
 def cube_face_texel(direction) -> tuple[int, float, float]:
     """(face, s, t) of a direction under the OpenGL cube-map conventions (NumPy version of
     the sampler's ``cube_face_st``): face 0..5 = +X, -X, +Y, -Y, +Z, -Z, (s, t) in [0, 1]
@@ -411,7 +411,8 @@ def _face_directions(face: int, n: int) -> np.ndarray:
 
 
 def sky_cube_map(size: int = 32, *, zenith=(0.15, 0.35, 0.85), horizon=(0.75, 0.85, 0.95),
-                 ground=(0.25, 0.22, 0.2), sun_direction=(0.4, 0.6, -0.7), sun_color=(6.0, 5.5, 4.5),
+                 ground=(0.25, 0.22, 0.2), sun_direction=(0.4, 0.6, -0.7),
+                 sun_color=(6.0, 5.5, 4.5),
                  sun_size: float = 0.03, name: str = "sky") -> CubeMap:
     """A cube map of a sky gradient: zenith to horizon above (by (1 - y)^3), ground below,
     with a small sun disk (cosine falloff) toward ``sun_direction``. Linear RGB."""
@@ -429,12 +430,13 @@ def sky_cube_map(size: int = 32, *, zenith=(0.15, 0.35, 0.85), horizon=(0.75, 0.
         cosang = d @ sd
         sun = np.clip((cosang - np.cos(sun_size)) / (1.0 - np.cos(sun_size)), 0.0, 1.0)[..., None]
         c = c + sun * np.asarray(sun_color, np.float64)
-        faces.append(Texture(c.astype(np.float32), colorspace="srgb", name=f"{name}_{CUBE_FACES[f]}",
+        faces.append(Texture(c.astype(np.float32), colorspace="srgb",
+                             name=f"{name}_{CUBE_FACES[f]}",
                              wrap_s="clamp_to_edge", wrap_t="clamp_to_edge", filter="bilinear"))
     return CubeMap(faces, name=name)
 
 
-# -- two-part mapping (NumPy reference of the sampler's per-fragment mapping) -------------------------
+# -- two-part mapping (NumPy reference of the sampler's per-fragment mapping) ----------------------
 def _u_around_y(q: np.ndarray) -> np.ndarray:
     u = np.arctan2(-q[:, 2], q[:, 0]) / (2 * np.pi)
     return np.where(u < 0.0, u + 1.0, u)
@@ -491,7 +493,7 @@ def map_uvs(mode: str, points, normals=None, *, center=(0.0, 0.0, 0.0),
     return box_uv(points, normals, center=center, scale=scale)
 
 
-# -- tangents -------------------------------------------------------------------------------------------
+# -- tangents --------------------------------------------------------------------------------------
 def compute_tangents(points, normals, uvs, indices) -> np.ndarray:
     """Per-vertex unit tangents along +u: per triangle p_u from its uv edges
     (E1 = du1 p_u + dv1 p_v, E2 = du2 p_u + dv2 p_v), summed per vertex (area-weighted by

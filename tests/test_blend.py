@@ -172,7 +172,7 @@ def test_additive_particles_sum_and_do_not_depend_on_order(device):
                                                    blend=("SRC_ALPHA", "ONE"))]
     bg = _quad("bg", -3.0, "bg", half=3.0)
     img = _linear(_frame([bg], mats, [_points(pos, col, opacity=op)]))
-    want = 0.1 + sum(o * np.asarray(c) for o, c in zip(op, col))
+    want = 0.1 + sum(o * np.asarray(c) for o, c in zip(op, col, strict=True))
     np.testing.assert_allclose(img[H // 2, W // 2, :3], want, atol=1e-6)
     perm = [2, 0, 1]
     img2 = _linear(_frame([bg], mats, [_points(np.take(pos, perm, 0), np.take(col, perm, 0),

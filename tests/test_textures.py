@@ -10,8 +10,14 @@ import pytest
 import warp as wp
 
 from render import textures as T
-from render.raster._texture import (Textures, cube_face_st, pack_textures, reflect_view,
-                                    sample, sample_cube)
+from render.raster._texture import (
+    Textures,
+    cube_face_st,
+    pack_textures,
+    reflect_view,
+    sample,
+    sample_cube,
+)
 
 WRAPS = T.WRAP_MODES
 FILTERS = T.FILTERS
@@ -289,7 +295,7 @@ def test_cube_map_face_selection_and_texel(device):
     wp.launch(_cube_kernel, dim=len(dirs), inputs=[packed, wp.array(dirs, dtype=wp.vec3,
                                                                      device=device)],
               outputs=[out, faces, st], device=device)
-    for d, f, s, c in zip(dirs, faces.numpy(), st.numpy(), out.numpy()):
+    for d, f, s, c in zip(dirs, faces.numpy(), st.numpy(), out.numpy(), strict=True):
         rf, rs, rt = T.cube_face_texel(d)
         assert f == rf and np.allclose(s, [rs, rt], atol=1e-6)
         # bilinear at (s, t) of a 3x3 face whose texels hold (face, i, j) / 10
@@ -323,6 +329,7 @@ def test_sky_cube_map_gradient():
     sky = T.sky_cube_map(8, sun_color=(0, 0, 0))
     top = sky.faces[2].data[..., :3].mean((0, 1))
     bottom = sky.faces[3].data[..., :3].mean((0, 1))
+    assert top[2] > top[0] and bottom[0] > bottom[2]  # blue zenith, brown ground
     side = sky.faces[4].data[..., :3].mean(axis=1)  # +Z face, rows top to bottom
     blue = side[:, 2] / side.sum(axis=1)
     assert np.all(np.diff(blue[:4]) < 0)  # bluer toward the zenith
@@ -343,10 +350,11 @@ def test_cube_map_from_six_files(tmp_path):
         T.load_cube_map([tmp_path / "px.png"] * 5)
 
 
-def test_texture_parameter_errors():
+def test_texture_parameter_errors(tmp_path):
     with pytest.raises(ValueError, match="wrap"):
         T.Texture(np.zeros((2, 2, 4)), wrap_s="tile")
     with pytest.raises(ValueError, match="filter"):
         T.Texture(np.zeros((2, 2, 4)), filter="anisotropic")
     with pytest.raises(ValueError, match="cannot read image"):
-        T.load_texture(__file__)
+        (tmp_path / "junk.png").write_bytes(b"not a png")
+        T.load_texture(tmp_path / "junk.png")

@@ -170,7 +170,7 @@ def blend_sort_keys(
     """Sort keys that keep opaque triangles first in their draw order (a stable sort of
     equal keys) and put blended ones after them, farthest first (minus the mean depth)."""
     t = wp.tid()
-    k = float(-2.0)
+    k = float(-2.0)  # noqa: UP018 (a typed, mutable Warp local)
     if (flags[t] & blended_flag) != 0:
         z = sz[t]
         k = -(z[0] + z[1] + z[2]) / 3.0

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from ._fragment import SHADE_FLAT, SHADE_GOURAUD, blend, shade_fragment
+from ._fragment import SHADE_FLAT, SHADE_GOURAUD, blend
 from ._shading import Lights, SurfaceMaterial, shade
 from ._texture import Textures, neighbour_bary, shade_textured
 
@@ -621,7 +621,6 @@ def fragment_color(
     if (fl & FLAG_BACK) != 0:
         n = -n
     lit = s.lit[tri[0]] * b[0] + s.lit[tri[1]] * b[1] + s.lit[tri[2]] * b[2]
-    uv = s.uv[tri[0]] * b[0] + s.uv[tri[1]] * b[1] + s.uv[tri[2]] * b[2]
     v = wp.normalize(eye - p)
     if ortho != 0:
         v = -view_dir

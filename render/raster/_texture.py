@@ -171,10 +171,10 @@ def cube_face_st(r: wp.vec3):
     ax = wp.abs(r[0])
     ay = wp.abs(r[1])
     az = wp.abs(r[2])
-    face = int(0)
-    sc = float(0.0)
-    tc = float(0.0)
-    ma = float(1.0)
+    face = int(0)  # noqa: UP018 (a typed, mutable Warp local)
+    sc = float(0.0)  # noqa: UP018 (a typed, mutable Warp local)
+    tc = float(0.0)  # noqa: UP018 (a typed, mutable Warp local)
+    ma = float(1.0)  # noqa: UP018 (a typed, mutable Warp local)
     if ax >= ay and ax >= az:
         ma = ax
         if r[0] >= 0.0:
@@ -239,7 +239,7 @@ def map_uv(mode: int, q: wp.vec3, nrm: wp.vec3, scale: float):
         r = wp.max(wp.length(q), 1.0e-20)
         return wp.vec2(u, wp.acos(wp.clamp(q[1] / r, -1.0, 1.0)) / PI)
     # box: the dominant axis of the normal picks the face; axes (a+1, a+2) span it
-    a = int(0)
+    a = int(0)  # noqa: UP018 (a typed, mutable Warp local)
     if wp.abs(nrm[1]) > wp.abs(nrm[0]) and wp.abs(nrm[1]) >= wp.abs(nrm[2]):
         a = 1
     elif wp.abs(nrm[2]) > wp.abs(nrm[0]) and wp.abs(nrm[2]) > wp.abs(nrm[1]):
@@ -434,7 +434,7 @@ def shade_textured(
     return wp.vec4(rgb[0], rgb[1], rgb[2], alpha)
 
 
-# -- vertex-stage extras ------------------------------------------------------------------------------
+# -- vertex-stage extras ---------------------------------------------------------------------------
 @wp.kernel
 def vertex_extras(
     # Mesh:
@@ -553,7 +553,7 @@ class TextureBinder:
                 images.extend(obj.faces if isinstance(obj, CubeMap) else [obj])
             return ids[id(obj)]
 
-        for mat, s in zip(materials, structs):
+        for mat, s in zip(materials, structs, strict=True):
             tx = mat.textures
             s.tex_diffuse = tex_id(tx.get("diffuse"))
             s.tex_height = tex_id(tx.get("height"))
