@@ -179,6 +179,23 @@ def test_cpu_single_pass_matches_gather_path():
     assert np.abs(vb.sum(0)).max() < 1e-5  # momentum stays zero
 
 
+def test_implicit_stored_and_rebuilt_hessian_agree():
+    """The CPU mat-vec from stored Hessian blocks and the CUDA one that rebuilds them from
+    x solve the same system (both run here on the CPU)."""
+    def run(store):
+        b = sim.ModelBuilder()
+        sim.add_cloth_grid(b, corner=(0, 1, 0), edge_u=(1, 0, 0), edge_v=(0, 0, 1),
+                           resolution=(6, 6), mass=0.2, stiffness=2e3, damping=0.1,
+                           pinned=[(0, 0), (-1, 0)])
+        model = b.finalize("cpu")
+        s = sim.Simulator(model, sim.make_solver("springs_implicit", model, cg_iterations=15,
+                                                 store_hessian=store), fps=30, substeps=1)
+        s.run(15)
+        return s.state.particle_x.numpy()
+
+    np.testing.assert_allclose(run(True), run(False), atol=1e-4)  # rounding order, 15 frames
+
+
 def test_cloth_drapes_on_sphere_without_penetration():
     b = sim.ModelBuilder()
     body = sim.add_cloth_grid(b, corner=(-0.6, 1.0, -0.6), edge_u=(1.2, 0, 0), edge_v=(0, 0, 1.2),

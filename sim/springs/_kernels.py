@@ -344,8 +344,13 @@ def bw_setup(
     p: wp.array[wp.vec3],
     pinv: wp.array[wp.mat33],
     rz: wp.array[float],
+    store_hess: int,
+    hess: wp.array[wp.vec4],
 ):
-    """Right-hand side b = h (f0 + h K v0), block-Jacobi preconditioner, CG start (dv = 0)."""
+    """Right-hand side b = h (f0 + h K v0), block-Jacobi preconditioner, CG start (dv = 0).
+
+    With ``store_hess`` each spring end's H = b I + g g^T is kept as (g, b) for
+    :func:`bw_matvec_stored` (the CPU path: no square root per entry and iteration)."""
     i = wp.tid()
     val = float(0.0)
     if i < n:
@@ -355,8 +360,7 @@ def bw_setup(
         if w != 0.0 and alive[i] != 0:
             xi = x[i]
             vi = v[i]
-            f = local_force(vi, mass[i], params) + spring_gather(
-                i, xi, vi, offsets, codes, rest, group_kc, x, v)
+            f = local_force(vi, mass[i], params)
             if has_other != 0:
                 f = f + f_other[i]
             kv = wp.vec3(0.0)
@@ -366,15 +370,21 @@ def bw_setup(
                 j = code >> GROUP_BITS
                 kc = group_kc[code & GROUP_MASK]
                 d = x[j] - xi
-                # h K (v_j - v_i): the stiffness part only (h^2 K / h)
-                kv = kv + spring_hessian_apply(d, rest[e], kc[0], 0.0, h, v[j] - vi) / h
+                dvj = v[j] - vi
                 l = wp.length(d)
                 if l > 0.0:
-                    u = d / l
+                    u = d * (1.0 / l)
                     s = wp.max(0.0, 1.0 - rest[e] / l)
+                    # the spring + dashpot force, and h K (v_j - v_i) (stiffness part)
+                    udv = wp.dot(u, dvj)
+                    f = f + u * (kc[0] * (l - rest[e]) + kc[1] * udv)
+                    kv = kv + (u * (udv * (1.0 - s)) + dvj * s) * (h * kc[0])
                     a = h * h * kc[0]
                     D = D + wp.outer(u, u) * (a * (1.0 - s) + h * kc[1]) + wp.identity(
                         n=3, dtype=float) * (a * s)
+                    if store_hess != 0:
+                        g = u * wp.sqrt(a * (1.0 - s) + h * kc[1])
+                        hess[e] = wp.vec4(g[0], g[1], g[2], a * s)
             b = (f + kv) * h
             P = wp.inverse(D)
         z = P * b
@@ -421,6 +431,43 @@ def bw_matvec(
                 j = code >> GROUP_BITS
                 kc = group_kc[code & GROUP_MASK]
                 qi = qi + spring_hessian_apply(x[j] - xi, rest[e], kc[0], kc[1], h, pi - p[j])
+            val = wp.dot(pi, qi)
+        q[i] = qi
+    block_reduce_add(val, pq, k)
+
+
+@wp.kernel
+def bw_matvec_stored(
+    # Model:
+    mass: wp.array[float],
+    inv_mass: wp.array[float],
+    params: ForceParams,
+    offsets: wp.array[wp.int32],
+    codes: wp.array[wp.int32],
+    hess: wp.array[wp.vec4],
+    n: int,
+    # State in:
+    v: wp.array[wp.vec3],
+    h: float,
+    p: wp.array[wp.vec3],
+    k: int,
+    # Out:
+    q: wp.array[wp.vec3],
+    pq: wp.array[float],
+):
+    """:func:`bw_matvec` from the (g, b) blocks stored by :func:`bw_setup`."""
+    i = wp.tid()
+    val = float(0.0)
+    if i < n:
+        qi = wp.vec3(0.0)
+        if inv_mass[i] != 0.0:
+            pi = p[i]
+            qi = pi * (mass[i] + h * drag_diag(v[i], params))
+            for e in range(offsets[i], offsets[i + 1]):
+                gb = hess[e]
+                g = wp.vec3(gb[0], gb[1], gb[2])
+                y = pi - p[codes[e] >> GROUP_BITS]
+                qi = qi + y * gb[3] + g * wp.dot(g, y)
             val = wp.dot(pi, qi)
         q[i] = qi
     block_reduce_add(val, pq, k)

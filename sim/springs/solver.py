@@ -216,9 +216,12 @@ class SolverImplicitSprings(_SpringSolverBase):
     Args:
         model: The model.
         cg_iterations: CG iterations per step (fixed, no convergence test on the host).
+        store_hessian: Keep each spring end's Hessian block from the step's setup (default:
+            on the CPU) instead of rebuilding it in every mat-vec (default on CUDA).
     """
 
-    def __init__(self, model, *, cg_iterations: int = 40, **_ignored) -> None:
+    def __init__(self, model, *, cg_iterations: int = 40, store_hessian: bool | None = None,
+                 **_ignored) -> None:
         super().__init__(model)
         if cg_iterations < 1:
             raise ValueError("cg_iterations must be >= 1")
@@ -234,6 +237,11 @@ class SolverImplicitSprings(_SpringSolverBase):
             self.pinv = wp.zeros(n, dtype=wp.mat33)
             self.rz = wp.zeros(self.cg_iterations + 1, dtype=wp.float32)
             self.pq = wp.zeros(self.cg_iterations, dtype=wp.float32)
+            # CPU: keep each spring end's Hessian block (16 B) instead of rebuilding it from
+            # x in every iteration; CUDA rebuilds it (arithmetic is cheaper than bandwidth)
+            self.store_hess = (not d.is_cuda) if store_hessian is None else bool(store_hessian)
+            entries = self.springs.codes.shape[0] if self.store_hess else 0
+            self.hess = wp.zeros(max(entries, 1), dtype=wp.vec4)
 
     def step(self, state_in, state_out, dt: float, *, substep: int = 0) -> None:
         m = self.model
@@ -260,11 +268,18 @@ class SolverImplicitSprings(_SpringSolverBase):
         self._launch(seq, K.bw_setup, npad,
                      [m.particle_mass, m.particle_inv_mass, m.force_params, *sp, n, xs, vs,
                       state_in.particle_f, has_other, state_in.particle_alive, h],
-                     [self.dv, self.r, self.p, self.pinv, self.rz], block_dim=K.REDUCE_BLOCK)
+                     [self.dv, self.r, self.p, self.pinv, self.rz,
+                      1 if self.store_hess else 0, self.hess], block_dim=K.REDUCE_BLOCK)
         for k in range(self.cg_iterations):
-            self._launch(seq, K.bw_matvec, npad,
-                         [m.particle_mass, m.particle_inv_mass, m.force_params, *sp, n, xs, vs,
-                          h, self.p, k], [self.q, self.pq], block_dim=K.REDUCE_BLOCK)
+            if self.store_hess:
+                self._launch(seq, K.bw_matvec_stored, npad,
+                             [m.particle_mass, m.particle_inv_mass, m.force_params,
+                              self.springs.offsets, self.springs.codes, self.hess, n, vs, h,
+                              self.p, k], [self.q, self.pq], block_dim=K.REDUCE_BLOCK)
+            else:
+                self._launch(seq, K.bw_matvec, npad,
+                             [m.particle_mass, m.particle_inv_mass, m.force_params, *sp, n, xs,
+                              vs, h, self.p, k], [self.q, self.pq], block_dim=K.REDUCE_BLOCK)
             self._launch(seq, K.bw_update, npad, [n, self.pinv, k, self.rz, self.pq, self.p],
                          [self.q, self.dv, self.r, self.rz], block_dim=K.REDUCE_BLOCK)
             if k + 1 < self.cg_iterations:
