@@ -103,3 +103,24 @@ def test_segments_become_instances_whose_world_matrices_map_the_unit_branch(devi
         # a unit radial vector is scaled by radius (times the tree's uniform scale 2)
         r = np.linalg.norm(Wr[node][:3, 0])
         assert r == pytest.approx(2.0 * segs[k].radius)
+
+
+def test_leaves_hang_on_their_segments_in_the_graph(device):
+    leaves = []
+    segs = turtle("F[+FL]FL", step=1.0, angle=90.0, heading=(1, 0, 0), left=(0, 1, 0),
+                  leaves=leaves)
+    # H = +x, U = +z: '+' turns to +y. Leaves at the branch tip (1,1,0) and the top (2,0,0)
+    np.testing.assert_allclose([lf.position for lf in leaves], [[1, 1, 0], [2, 0, 0]], atol=1e-12)
+    assert [lf.parent for lf in leaves] == [1, 2]
+    g = SceneGraph()
+    g.add_prototype(Prototype("branch", "cylinder"))
+    g.add_prototype(Prototype("leaf", "sphere"))
+    root = g.add_node("tree", translate=(0.0, 5.0, 0.0))
+    add_to_graph(g, segs, parent=root, leaves=leaves, leaf_size=0.2)
+    g.finalize(device=device)
+    W = g.world_numpy()
+    leaf_nodes = g.instances[1]
+    assert len(leaf_nodes) == 2
+    np.testing.assert_allclose(W[leaf_nodes][:, :3, 3], [[1, 6, 0], [2, 5, 0]], atol=1e-5)
+    # the leaf's parent is the joint of the segment it hangs on
+    assert [g.names[g.parent[n]] for n in leaf_nodes] == ["seg1", "seg2"]

@@ -209,3 +209,14 @@ subframe = false
     np.testing.assert_allclose(x, want, atol=1e-5)
     v_axis = np.array([0.0, 0.0, -1.0])
     np.testing.assert_allclose(em.params.axis, v_axis, atol=1e-9)
+
+
+def test_forest_leaves_are_a_second_symbol(run_scene):
+    shot = run_scene("forest", frames=1, overrides=[
+        "terrain.resolution=17", "lsystems[0].count=2", "lsystems[0].iterations=2",
+        "lsystems[0].variants=1", "lsystems[0].leaf_size=0.3"])
+    f = shot.frame()
+    leaves = [m for m in f.meshes if m.name == "tree_leaf"]
+    g = shot.extras["procedural_graph"]
+    assert len(leaves) == 1 and leaves[0].instances.shape[0] == len(g.instances[
+        g.prototype_index("tree_leaf")]) > 0

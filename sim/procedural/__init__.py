@@ -6,7 +6,7 @@ from . import schema as _schema  # noqa: F401  (registers the procedural scene s
 from .animation import CarRig, Channel, CurvePath, LookAt, slerp
 from .boids import Boids, BoidsConfig, order_parameter
 from .emitters import Emitter, EmitterConfig
-from .lsystem import LSystem, Segment, add_to_graph, turtle
+from .lsystem import Leaf, LSystem, Segment, add_to_graph, turtle
 from .scenegraph import (
     CameraNode,
     Prototype,
@@ -31,6 +31,7 @@ __all__ = [
     "EmitterConfig",
     "HeightFieldCollider",
     "LSystem",
+    "Leaf",
     "LookAt",
     "Prototype",
     "SceneGraph",

@@ -16,6 +16,7 @@ f      move forward without drawing
 |      turn around (180 deg about U)
 [ ]    push / pop the turtle state
 !      scale the segment radius by ``width_decay``
+L      place a leaf (collected when ``leaves`` is given)
 =====  ===========================================
 
 The result is a list of :class:`Segment`s with parent links: a branch hierarchy where
@@ -109,6 +110,16 @@ class Segment:
     depth: int
 
 
+@dataclass
+class Leaf:
+    """A leaf placed by ``L``: position [m], turtle frame (as :class:`Segment`), and the
+    segment it hangs on (-1: the root)."""
+
+    position: np.ndarray
+    frame: np.ndarray
+    parent: int
+
+
 def _rot(axis: np.ndarray, angle: float) -> np.ndarray:
     """Rodrigues rotation matrix about a unit axis."""
     x, y, z = axis
@@ -121,7 +132,8 @@ def _rot(axis: np.ndarray, angle: float) -> np.ndarray:
 
 def turtle(commands: str, *, step: float = 1.0, angle: float = 25.0, radius: float = 0.05,
            width_decay: float = 0.7, length_decay: float = 1.0, origin=(0.0, 0.0, 0.0),
-           heading=(0.0, 1.0, 0.0), left=(-1.0, 0.0, 0.0)) -> list[Segment]:
+           heading=(0.0, 1.0, 0.0), left=(-1.0, 0.0, 0.0),
+           leaves: list[Leaf] | None = None) -> list[Segment]:
     """Interpret ``commands`` with a 3-D turtle; returns the drawn segments in order.
 
     Args:
@@ -129,6 +141,7 @@ def turtle(commands: str, *, step: float = 1.0, angle: float = 25.0, radius: flo
         radius: Initial segment radius [m]; width_decay: factor of ``!`` and of ``[``.
         length_decay: Step factor applied at each ``[`` (shorter child branches).
         origin, heading, left: Initial position and turtle frame (H, L; U = H x L).
+        leaves: A list that receives a :class:`Leaf` for every ``L`` (ignored if None).
 
     Examples:
         >>> segs = turtle("F+F", step=1.0, angle=90.0, heading=(1, 0, 0), left=(0, 1, 0))
@@ -164,6 +177,9 @@ def turtle(commands: str, *, step: float = 1.0, angle: float = 25.0, radius: flo
             pos = end
         elif ch == "f":
             pos = pos + H * st
+        elif ch == "L":
+            if leaves is not None:
+                leaves.append(Leaf(pos.copy(), np.stack([np.cross(H, U), H, U], 1), last))
         elif ch == "+":
             turn(U, d)
         elif ch == "-":
@@ -193,12 +209,15 @@ def turtle(commands: str, *, step: float = 1.0, angle: float = 25.0, radius: flo
 
 
 def add_to_graph(graph, segments: list[Segment], *, parent: int = -1, prefix: str = "seg",
-                 prototype: str | None = "branch") -> list[int]:
+                 prototype: str | None = "branch", leaves: list[Leaf] | None = None,
+                 leaf_prototype: str | None = "leaf", leaf_size: float = 0.15) -> list[int]:
     """Add a branch hierarchy to a :class:`~sim.procedural.SceneGraph`.
 
     Each segment becomes a joint node (local T.R relative to its parent segment's joint,
     no scale, so children never inherit a non-uniform scale) and a geometry child node
     (the unit prototype cylinder, T = (0, len/2, 0), S = (radius, len, radius)).
+    Leaves become nodes under the joint of the segment they hang on, instancing
+    ``leaf_prototype`` (the unit sphere) flattened to (size, size/2, size).
     Returns the joint node indices, one per segment.
     """
     from .scenegraph import quat_from_matrix
@@ -220,4 +239,13 @@ def add_to_graph(graph, segments: list[Segment], *, parent: int = -1, prefix: st
         graph.add_node(f"{prefix}{k}_geom", parent=j, translate=(0.0, 0.5 * length, 0.0),
                        scale=(s.radius, length, s.radius), prototype=prototype)
         joints.append(j)
+    for k, lf in enumerate(leaves or ()):
+        if lf.parent < 0:
+            pr, pt, par = np.eye(3), np.zeros(3), parent
+        else:
+            ps = segments[lf.parent]
+            pr, pt, par = ps.frame, ps.start, joints[lf.parent]
+        graph.add_node(f"{prefix}leaf{k}", parent=par, translate=pr.T @ (lf.position - pt),
+                       orient=quat_from_matrix(pr.T @ lf.frame),
+                       scale=(leaf_size, 0.5 * leaf_size, leaf_size), prototype=leaf_prototype)
     return joints

@@ -288,6 +288,8 @@ class LSystemSection(Section):
     positions: list[Vec3] | None = Field(None, description="explicit instance positions")
     scale_jitter: float = Field(0.2, ge=0, lt=1)
     variants: int = Field(3, ge=1, le=64, description="distinct stochastic strings")
+    leaf_size: float = Field(0.0, ge=0, description="leaf radius [m] placed by 'L' (0: none)")
+    leaf_material: str | None = None
     material: str | None = None
 
     _v_name = field_validator("name")(classmethod(lambda cls, v: _ascii(v)))
@@ -299,14 +301,21 @@ def _build_lsystems(blocks: list[LSystemSection], ctx: BuildContext) -> None:
     for i, L in enumerate(blocks):
         key = f"lsystems[{i}]"
         ctx.check_material(f"{key}.material", L.material)
+        ctx.check_material(f"{key}.leaf_material", L.leaf_material)
         proto = f"{L.name}_branch"
         _ensure_prototype(g, proto, "cylinder", L.material)
+        leaf_proto = f"{L.name}_leaf"
+        if L.leaf_size > 0:
+            _ensure_prototype(g, leaf_proto, "sphere", L.leaf_material)
         seed = ctx.seed + 1000 * i if L.seed is None else L.seed
+        variants, variant_leaves = [], []
         try:
-            variants = [turtle(LSystem(L.axiom, L.rules, seed=seed + v).generate(L.iterations),
-                               step=L.step, angle=L.angle, radius=L.radius,
-                               width_decay=L.width_decay, length_decay=L.length_decay)
-                        for v in range(L.variants)]
+            for v in range(L.variants):
+                lv: list = []
+                variants.append(turtle(LSystem(L.axiom, L.rules, seed=seed + v).generate(
+                    L.iterations), step=L.step, angle=L.angle, radius=L.radius,
+                    width_decay=L.width_decay, length_decay=L.length_decay, leaves=lv))
+                variant_leaves.append(lv if L.leaf_size > 0 else [])
         except ValueError as exc:
             raise BuildError(f"{key}.rules", str(exc)) from None
         if sum(len(v) for v in variants) == 0:
@@ -325,7 +334,8 @@ def _build_lsystems(blocks: list[LSystemSection], ctx: BuildContext) -> None:
             yaw = quat_from_axis_angle((0, 1, 0), 2 * np.pi * rng.random())
             root = g.add_node(f"{L.name}{k}", translate=p, orient=yaw, scale=(s, s, s))
             add_to_graph(g, variants[k % len(variants)], parent=root, prefix=f"{L.name}{k}_s",
-                         prototype=proto)
+                         prototype=proto, leaves=variant_leaves[k % len(variants)],
+                         leaf_prototype=leaf_proto, leaf_size=L.leaf_size)
 
 
 class CarSection(Section):
