@@ -69,7 +69,7 @@ class Texture:
         filter: "nearest", "bilinear" or "trilinear" (mipmapped, LINEAR_MIPMAP_LINEAR).
         border: RGBA read outside [0, 1] under "clamp_to_border" (premultiplied on use).
         colorspace: "srgb" (a color texture, decoded when loaded) or "linear" (data).
-        path: The file it came from or was baked to, if any.
+        path: The file it came from or was baked to (absolute), if any.
         name: A label for messages.
     """
 
@@ -204,7 +204,7 @@ def load_texture(path, *, colorspace: str = "srgb", **params) -> Texture:
         ncol = 1 if c in (1, 2) else 3
         img = img.copy()
         img[:, :, :ncol] = srgb_to_linear(img[:, :, :ncol])
-    return Texture(img.astype(np.float32), colorspace=colorspace, path=str(path),
+    return Texture(img.astype(np.float32), colorspace=colorspace, path=str(Path(path).absolute()),
                    name=params.pop("name", Path(path).stem), **params)
 
 
@@ -261,7 +261,7 @@ def bake(tex: Texture, path, *, bits: int = 8) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path, ".png") as tmp:
         iio.imwrite(tmp, out, extension=".png")
-    tex.path = str(path)
+    tex.path = str(path.absolute())
     return path
 
 

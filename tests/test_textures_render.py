@@ -275,6 +275,24 @@ def test_gallery_scene_runs_and_matches_golden(run_scene, golden):
     golden("materials_gallery", img)
 
 
+def test_gallery_runs_headless_from_the_cli(tmp_path, monkeypatch, capsys):
+    """kinema run from another working directory: scene-relative textures are found and the
+    USD export gets its texture files."""
+    from pathlib import Path
+
+    from render.cli import main
+
+    scene = Path(__file__).resolve().parents[1] / "scenes" / "materials_gallery.toml"
+    monkeypatch.chdir(tmp_path)
+    code = main(["run", str(scene), "--frames", "2", "--out", "out", "--device", "cpu",
+                 "--quiet", "--resolution", "96x60"])
+    assert code == 0, capsys.readouterr().err
+    img = T.read_image_float(tmp_path / "out" / "frames" / "frame_0002.png")
+    assert img.shape[:2] == (60, 96) and img[..., :3].std() > 0.05
+    baked = sorted(p.name for p in (tmp_path / "out" / "materials_gallery_textures").iterdir())
+    assert "planet_diffuse.png" in baked and "floor_diffuse.png" in baked
+
+
 @pytest.mark.gpu
 def test_gallery_cpu_and_cuda_agree(run_scene, cuda_device):
     a = Rasterizer(320, 200).render(run_scene("scenes/materials_gallery.toml", frames=0).frame())
@@ -310,6 +328,29 @@ def test_scene_assets_resolve_relative_to_the_scene_file(tmp_path):
     tex = shot.look.materials["m"].textures["diffuse"]
     assert tex.wrap_s == "repeat" and tex.wrap_t == "clamp_to_edge" and tex.filter == "nearest"
     assert tex.path == str(tmp_path / "tex" / "c.png")
+
+
+def test_environment_from_a_face_pattern_in_the_scene(tmp_path):
+    import render
+
+    (tmp_path / "env").mkdir()
+    for k, f in enumerate(T.CUBE_FACES):
+        T.bake(T.Texture(np.full((4, 4, 3), k / 5.0, np.float32)), tmp_path / "env" / f"{f}.png")
+    shot = render.load(_scene(tmp_path, 'environment = "env"\nreflectivity = 1.0'),
+                       device="cpu")
+    cube = shot.look.materials["m"].textures["environment"]
+    assert isinstance(cube, T.CubeMap) and cube.size == 4
+    shot2 = render.load(_scene(tmp_path, 'environment = "env/{}.png"\nreflectivity = 1.0'),
+                        device="cpu")
+    env2 = shot2.look.materials["m"].textures["environment"]
+    assert np.array_equal(env2.faces[5].data, cube.faces[5].data)
+
+
+def test_bad_material_params_name_the_material():
+    from render.raster._shading import make_material
+
+    with pytest.raises(ValueError, match="'m'.*mapping"):
+        make_material(Material("m", params={"mapping": "toroidal"}))
 
 
 @pytest.mark.parametrize("material,where,what", [

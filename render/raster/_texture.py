@@ -576,6 +576,13 @@ class TextureBinder:
 def material_texture_fields(s: SurfaceMaterial, m) -> None:
     """Fill the mapping fields of a material's device struct from ``m.params`` (texture ids
     are set by :class:`TextureBinder`)."""
+    try:
+        _texture_fields(s, m)
+    except (ValueError, TypeError, IndexError) as exc:
+        raise ValueError(f"material {getattr(m, 'name', '?')!r}: {exc}") from None
+
+
+def _texture_fields(s: SurfaceMaterial, m) -> None:
     p = m.params
     s.tex_diffuse = s.tex_height = s.tex_normal = s.tex_env = -1
     s.textured = 0
