@@ -70,7 +70,7 @@ def test_speed_band_and_sphere_avoidance(device):
     x = np.stack([rng.uniform(-6, -4, n), rng.uniform(-0.5, 0.5, n), rng.uniform(-0.5, 0.5, n)], 1)
     v = np.tile([3.0, 0.0, 0.0], (n, 1))  # heading straight at the sphere
     cfg = _off(radius=0.5, min_speed=2.0, max_speed=3.0, avoid=60.0, avoid_distance=1.5)
-    xs, vs = [], []
+    vs = []
     b = sim.ModelBuilder(gravity=(0.0, 0.0, 0.0))
     b.add_sphere_collider((0.0, 0.0, 0.0), 1.0)
     Boids(b, x, v, cfg)

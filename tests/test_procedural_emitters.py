@@ -141,8 +141,9 @@ def test_color_ramp_size_and_opacity_over_life():
     u = (s.state.particle_age.numpy()[sl] / s.state.extra["particle_lifetime"].numpy()[sl])[a]
     ref = np.stack([np.interp(u, [0, 0.5, 1], [r[1][c] for r in ramp]) for c in range(3)], 1)
     np.testing.assert_allclose(s.state.particle_color.numpy()[sl][a], ref, atol=1e-5)
-    np.testing.assert_allclose(s.state.extra["particle_size"].numpy()[sl][a], 0.1 * (1 - u), atol=1e-6)
-    np.testing.assert_allclose(s.state.extra["particle_opacity"].numpy()[sl][a], 1 - 0.8 * u, atol=1e-6)
+    ex = s.state.extra
+    np.testing.assert_allclose(ex["particle_size"].numpy()[sl][a], 0.1 * (1 - u), atol=1e-6)
+    np.testing.assert_allclose(ex["particle_opacity"].numpy()[sl][a], 1 - 0.8 * u, atol=1e-6)
 
 
 def test_rocket_apex_spawns_one_burst_per_event():

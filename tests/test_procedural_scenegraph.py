@@ -44,7 +44,7 @@ def _hand_world():
 def test_hand_computed_world_matrices_with_nonuniform_scale_under_rotation(device):
     g, (r, a, b, c) = _small_tree()
     W = g.world_reference()
-    for got, want in zip(W, _hand_world()):
+    for got, want in zip(W, _hand_world(), strict=True):
         np.testing.assert_allclose(got, want, atol=1e-12)
     # concrete points: a's origin = root (1,0,0) = T + Rz (2,0,0) = (1,2,0)
     np.testing.assert_allclose(W[a][:3, 3], [1, 2, 0], atol=1e-12)
@@ -109,7 +109,8 @@ def test_channels_linear_smoothstep_slerp_step():
     q1 = quat_from_axis_angle((0, 1, 0), 2.0)
     sl = Channel(0, "orient", [0.0, 1.0], [q0, q1], interp="slerp")
     np.testing.assert_allclose(sl.evaluate(0.3), quat_from_axis_angle((0, 1, 0), 0.6), atol=1e-12)
-    np.testing.assert_allclose(slerp(q0, -q1, 0.5), quat_from_axis_angle((0, 1, 0), 1.0), atol=1e-12)
+    half = quat_from_axis_angle((0, 1, 0), 1.0)
+    np.testing.assert_allclose(slerp(q0, -q1, 0.5), half, atol=1e-12)  # shortest arc
     st = Channel(0, "translate.x", [0.0, 1.0, 2.0], [5.0, 6.0, 7.0], interp="step")
     assert st.evaluate(1.5) == 6.0
     with pytest.raises(ValueError, match="increasing"):

@@ -61,8 +61,9 @@ def test_height_kernel_matches_numpy_bilinear(device):
     rng = np.random.default_rng(0)
     xz = np.stack([rng.uniform(-6, 6, 300), rng.uniform(-4, 4, 300)], 1).astype(np.float32)
     out = wp.zeros(300, dtype=wp.float32, device=device)
-    wp.launch(K.heightfield_sample, dim=300, inputs=[t.params(device), wp.array(xz, dtype=wp.vec2, device=device)],
-              outputs=[out], device=device)
+    xz_wp = wp.array(xz, dtype=wp.vec2, device=device)
+    wp.launch(K.heightfield_sample, dim=300, inputs=[t.params(device), xz_wp], outputs=[out],
+              device=device)
     np.testing.assert_allclose(out.numpy(), t.height(xz[:, 0], xz[:, 1]), atol=1e-4)
 
 

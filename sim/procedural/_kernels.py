@@ -412,7 +412,9 @@ def boids_steer(
                 acc = acc + d * (bp.w_avoid * (ad - wp.max(gap, 0.0)) / (ad * dist))
         for b in range(colliders.box_count):
             pad = wp.vec3(ad)
-            depth, nrm = CK.collide_box(xi, colliders.box_lower[b] - pad, colliders.box_upper[b] + pad)
+            lo = colliders.box_lower[b] - pad
+            hi = colliders.box_upper[b] + pad
+            depth, nrm = CK.collide_box(xi, lo, hi)
             if depth > 0.0:
                 acc = acc + nrm * (bp.w_avoid * wp.min(depth, ad) / ad)
     if bp.bounds_radius > 0.0:

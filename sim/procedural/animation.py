@@ -105,7 +105,8 @@ class Channel:
         return v if self.comp is None else v[0]
 
     def apply(self, graph: SceneGraph, t: float) -> None:
-        arr = {"translate": graph.translate, "orient": graph.orient, "scale": graph.scale}[self.base]
+        arr = {"translate": graph.translate, "orient": graph.orient,
+               "scale": graph.scale}[self.base]
         v = self.evaluate(t)
         if self.comp is None:
             arr[self.node] = v
@@ -119,7 +120,8 @@ class CurvePath:
 
     Examples:
         >>> import numpy as np
-        >>> pts = [[np.cos(a), 0.0, np.sin(a)] for a in np.linspace(0, 2 * np.pi, 16, endpoint=False)]
+        >>> a = np.linspace(0, 2 * np.pi, 16, endpoint=False)
+        >>> pts = np.stack([np.cos(a), 0 * a, np.sin(a)], 1)
         >>> p = CurvePath(pts, closed=True)
         >>> bool(abs(p.length - 2 * np.pi) < 0.01)
         True

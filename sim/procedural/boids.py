@@ -99,7 +99,8 @@ class Boids:
         p.radius, p.separation_radius = float(c.radius), float(c.separation_radius)
         p.w_separation, p.w_alignment, p.w_cohesion = (float(c.separation), float(c.alignment),
                                                        float(c.cohesion))
-        p.min_speed, p.max_speed, p.w_speed = float(c.min_speed), float(c.max_speed), float(c.speed_gain)
+        p.min_speed, p.max_speed = float(c.min_speed), float(c.max_speed)
+        p.w_speed = float(c.speed_gain)
         p.avoid_distance, p.w_avoid = float(c.avoid_distance), float(c.avoid)
         p.bounds_center, p.bounds_radius = wp.vec3(*c.bounds_center), float(c.bounds_radius)
         p.w_bounds, p.max_accel = float(c.bounds), float(c.max_accel)

@@ -317,7 +317,8 @@ class Emitter:
             ev_vel, ev_col = ex[f"{sp}_ev_vel"], ex[f"{sp}_ev_color"]
             burst = int(self.config.burst_count)
         else:
-            ev_flag, ev_pos, ev_vel, ev_col = self._no_events, self._dummy3, self._dummy3, self._dummy3
+            ev_flag, ev_pos = self._no_events, self._dummy3
+            ev_vel, ev_col = self._dummy3, self._dummy3
             burst = 0
         if count == 0 and src is None:
             self.frame += 1

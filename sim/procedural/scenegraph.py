@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -334,7 +334,7 @@ class SceneGraph:
             wp.launch(GK.world_level, dim=b - a,
                       inputs=[self.order_wp, a, self.parent_wp, self.local_wp],
                       outputs=[self.world_wp], device=d)
-        for idx, out in zip(self.instance_index, self.instance_world):
+        for idx, out in zip(self.instance_index, self.instance_world, strict=True):
             if idx.shape[0]:
                 wp.launch(GK.gather_matrices, dim=idx.shape[0], inputs=[self.world_wp, idx],
                           outputs=[out], device=d)

@@ -45,7 +45,8 @@ def diamond_square(n: int, *, hurst: float = 0.8, amplitude: float = 1.0, seed: 
         h[half::step, half::step] = 0.25 * (a + b + cc + d) + rng.normal(scale=scale, size=a.shape)
         # square step: edge midpoints = mean of the (up to 4) diamond neighbours + noise
         for (oi, oj) in ((half, 0), (0, half)):
-            ii, jj = np.meshgrid(np.arange(oi, size, step), np.arange(oj, size, step), indexing="ij")
+            ii, jj = np.meshgrid(np.arange(oi, size, step), np.arange(oj, size, step),
+                                 indexing="ij")
             acc = np.zeros(ii.shape)
             cnt = np.zeros(ii.shape)
             for di, dj in ((-half, 0), (half, 0), (0, -half), (0, half)):
@@ -85,7 +86,7 @@ def power_spectrum_slope(h: np.ndarray, *, spacing: float = 1.0, k_range=(0.05, 
     k = np.sqrt(kx[:, None] ** 2 + kz[None, :] ** 2)
     edges = np.geomspace(k_range[0], k_range[1], 16)
     ks, ps = [], []
-    for lo, hi in zip(edges[:-1], edges[1:]):
+    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
         m = (k >= lo) & (k < hi)
         if m.any():
             ks.append(np.sqrt(lo * hi))
@@ -173,7 +174,8 @@ class HeightFieldCollider:
 
     velocity_dependent = True
 
-    def __init__(self, terrain: Terrain, *, restitution: float = 0.3, friction: float = 0.5) -> None:
+    def __init__(self, terrain: Terrain, *, restitution: float = 0.3,
+                 friction: float = 0.5) -> None:
         self.terrain = terrain
         self.restitution = float(restitution)
         self.friction = float(friction)
