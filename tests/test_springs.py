@@ -159,11 +159,12 @@ def test_cpu_single_pass_matches_gather_path():
     """The CPU single-pass step (each spring once, serial order) and the gather step that
     CUDA runs (each particle sums its springs) agree to float rounding; gather conserves
     momentum to the bit (opposite forces are computed from negated differences)."""
-    def run(serial):
+    def run(serial, layout=None):
         b = sim.ModelBuilder(gravity=(0.0, 0.0, 0.0))
         sim.add_cloth_grid(b, corner=(0, 0, 0), edge_u=(1, 0, 0), edge_v=(0, 0.3, 1),
                            resolution=(7, 6), mass=0.5, stiffness=40.0, damping=0.05,
                            velocity=(0.0, 0.0, 0.0))
+        sim.springs_of(b).layout = layout
         model = b.finalize("cpu")
         s = sim.Simulator(model, sim.make_solver("springs", model, serial_cpu=serial), fps=30,
                           substeps=10)
@@ -175,6 +176,8 @@ def test_cpu_single_pass_matches_gather_path():
 
     (xa, va), (xb, vb) = run(True), run(False)
     np.testing.assert_allclose(xa, xb, atol=1e-5)
+    xe, _ = run(False, "ell")  # the CUDA table layout gives the same bits as CSR
+    assert np.array_equal(xe, xb)
     assert np.abs(xa - run(True)[0]).max() == 0.0  # deterministic
     assert np.abs(vb.sum(0)).max() < 1e-5  # momentum stays zero
 
@@ -182,18 +185,21 @@ def test_cpu_single_pass_matches_gather_path():
 def test_implicit_stored_and_rebuilt_hessian_agree():
     """The CPU mat-vec from stored Hessian blocks and the CUDA one that rebuilds them from
     x solve the same system (both run here on the CPU)."""
-    def run(store):
+    def run(store, layout=None):
         b = sim.ModelBuilder()
         sim.add_cloth_grid(b, corner=(0, 1, 0), edge_u=(1, 0, 0), edge_v=(0, 0, 1),
                            resolution=(6, 6), mass=0.2, stiffness=2e3, damping=0.1,
                            pinned=[(0, 0), (-1, 0)])
+        sim.springs_of(b).layout = layout
         model = b.finalize("cpu")
         s = sim.Simulator(model, sim.make_solver("springs_implicit", model, cg_iterations=15,
                                                  store_hessian=store), fps=30, substeps=1)
         s.run(15)
         return s.state.particle_x.numpy()
 
-    np.testing.assert_allclose(run(True), run(False), atol=1e-4)  # rounding order, 15 frames
+    ref = run(False)
+    np.testing.assert_allclose(run(True), ref, atol=1e-4)  # rounding order, 15 frames
+    assert np.array_equal(run(False, "ell"), ref)  # the CUDA path's table layout
 
 
 def test_cloth_drapes_on_sphere_without_penetration():

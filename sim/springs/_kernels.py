@@ -1,8 +1,10 @@
 """Warp kernels of the spring-mass solvers and the wave surface.
 
-Springs are stored as a per-particle CSR table (built once on the host): for particle i,
-entries ``offsets[i]:offsets[i+1]`` hold ``code = (j << GROUP_BITS) | group`` (the other
-end and the spring group whose stiffness / damping apply) and the rest length. Every
+Springs are stored as a per-particle table (built once on the host): particle i has
+``count[i]`` entries at ``base[i] + k * stride`` (CSR: base = row start, stride 1; ELL on
+CUDA: base = i, stride = n, so a warp's threads read consecutive words), each holding
+``code = (j << GROUP_BITS) | group`` (the other end and the spring group whose stiffness /
+damping apply) and the rest length. Every
 particle *gathers* its own springs in a fixed order, so there are no float atomics: the same
 bits on every run, and the two ends of a spring get exactly opposite forces (momentum is
 conserved to the bit). Each spring is evaluated twice (once per end), which costs
@@ -57,7 +59,9 @@ def spring_gather(
     i: int,
     xi: wp.vec3,
     vi: wp.vec3,
-    offsets: wp.array[wp.int32],
+    base: wp.array[wp.int32],
+    count: wp.array[wp.int32],
+    stride: int,
     codes: wp.array[wp.int32],
     rest: wp.array[float],
     group_kc: wp.array[wp.vec2],
@@ -66,7 +70,8 @@ def spring_gather(
 ):
     """Sum of the spring + dashpot forces on particle i [N]."""
     f = wp.vec3(0.0)
-    for e in range(offsets[i], offsets[i + 1]):
+    for k_ in range(count[i]):
+        e = base[i] + k_ * stride
         code = codes[e]
         j = code >> GROUP_BITS
         f = f + spring_pair_force(x[j] - xi, v[j] - vi, rest[e], group_kc[code & GROUP_MASK])
@@ -76,7 +81,9 @@ def spring_gather(
 @wp.kernel
 def accumulate_springs(
     # Model:
-    offsets: wp.array[wp.int32],
+    base: wp.array[wp.int32],
+    count: wp.array[wp.int32],
+    stride: int,
     codes: wp.array[wp.int32],
     rest: wp.array[float],
     group_kc: wp.array[wp.vec2],
@@ -87,7 +94,7 @@ def accumulate_springs(
     forces: wp.array[wp.vec3],
 ):
     i = wp.tid()
-    forces[i] = forces[i] + spring_gather(i, x[i], v[i], offsets, codes, rest, group_kc, x, v)
+    forces[i] = forces[i] + spring_gather(i, x[i], v[i], base, count, stride, codes, rest, group_kc, x, v)
 
 
 @wp.kernel
@@ -118,7 +125,9 @@ def scatter_springs(
 @wp.kernel
 def spring_energy(
     # Model:
-    offsets: wp.array[wp.int32],
+    base: wp.array[wp.int32],
+    count: wp.array[wp.int32],
+    stride: int,
     codes: wp.array[wp.int32],
     rest: wp.array[float],
     group_kc: wp.array[wp.vec2],
@@ -129,7 +138,8 @@ def spring_energy(
 ):
     i = wp.tid()
     e_sum = float(0.0)
-    for e in range(offsets[i], offsets[i + 1]):
+    for k_ in range(count[i]):
+        e = base[i] + k_ * stride
         code = codes[e]
         dl = wp.length(x[code >> GROUP_BITS] - x[i]) - rest[e]
         e_sum += 0.25 * group_kc[code & GROUP_MASK][0] * dl * dl  # each spring seen twice
@@ -178,7 +188,9 @@ def step_semi_implicit(
     params: ForceParams,
     colliders: ColliderParams,
     guard: GuardParams,
-    offsets: wp.array[wp.int32],
+    base: wp.array[wp.int32],
+    count: wp.array[wp.int32],
+    stride: int,
     codes: wp.array[wp.int32],
     rest: wp.array[float],
     group_kc: wp.array[wp.vec2],
@@ -222,7 +234,7 @@ def step_semi_implicit(
         return
     f = fo
     if has_other != 2:
-        f = f + spring_gather(tid, x, v, offsets, codes, rest, group_kc, x_in, v_in)
+        f = f + spring_gather(tid, x, v, base, count, stride, codes, rest, group_kc, x_in, v_in)
     x_new, v_new = finish_particle(tid, x, v, f, w, mass, radius, params, colliders, guard, dt,
                                    substep, flags)
     x_out[tid] = x_new
@@ -326,7 +338,9 @@ def bw_setup(
     mass: wp.array[float],
     inv_mass: wp.array[float],
     params: ForceParams,
-    offsets: wp.array[wp.int32],
+    base: wp.array[wp.int32],
+    count: wp.array[wp.int32],
+    stride: int,
     codes: wp.array[wp.int32],
     rest: wp.array[float],
     group_kc: wp.array[wp.vec2],
@@ -365,7 +379,8 @@ def bw_setup(
                 f = f + f_other[i]
             kv = wp.vec3(0.0)
             D = wp.identity(n=3, dtype=float) * (mass[i] + h * drag_diag(vi, params))
-            for e in range(offsets[i], offsets[i + 1]):
+            for k_ in range(count[i]):
+                e = base[i] + k_ * stride
                 code = codes[e]
                 j = code >> GROUP_BITS
                 kc = group_kc[code & GROUP_MASK]
@@ -402,7 +417,9 @@ def bw_matvec(
     mass: wp.array[float],
     inv_mass: wp.array[float],
     params: ForceParams,
-    offsets: wp.array[wp.int32],
+    base: wp.array[wp.int32],
+    count: wp.array[wp.int32],
+    stride: int,
     codes: wp.array[wp.int32],
     rest: wp.array[float],
     group_kc: wp.array[wp.vec2],
@@ -426,7 +443,8 @@ def bw_matvec(
             xi = x[i]
             pi = p[i]
             qi = pi * (mass[i] + h * drag_diag(v[i], params))
-            for e in range(offsets[i], offsets[i + 1]):
+            for k_ in range(count[i]):
+                e = base[i] + k_ * stride
                 code = codes[e]
                 j = code >> GROUP_BITS
                 kc = group_kc[code & GROUP_MASK]
@@ -442,7 +460,9 @@ def bw_matvec_stored(
     mass: wp.array[float],
     inv_mass: wp.array[float],
     params: ForceParams,
-    offsets: wp.array[wp.int32],
+    base: wp.array[wp.int32],
+    count: wp.array[wp.int32],
+    stride: int,
     codes: wp.array[wp.int32],
     hess: wp.array[wp.vec4],
     n: int,
@@ -463,7 +483,8 @@ def bw_matvec_stored(
         if inv_mass[i] != 0.0:
             pi = p[i]
             qi = pi * (mass[i] + h * drag_diag(v[i], params))
-            for e in range(offsets[i], offsets[i + 1]):
+            for k_ in range(count[i]):
+                e = base[i] + k_ * stride
                 gb = hess[e]
                 g = wp.vec3(gb[0], gb[1], gb[2])
                 y = pi - p[codes[e] >> GROUP_BITS]

@@ -274,7 +274,8 @@ class SolverImplicitSprings(_SpringSolverBase):
             if self.store_hess:
                 self._launch(seq, K.bw_matvec_stored, npad,
                              [m.particle_mass, m.particle_inv_mass, m.force_params,
-                              self.springs.offsets, self.springs.codes, self.hess, n, vs, h,
+                              self.springs.base, self.springs.count, self.springs.stride,
+                              self.springs.codes, self.hess, n, vs, h,
                               self.p, k], [self.q, self.pq], block_dim=K.REDUCE_BLOCK)
             else:
                 self._launch(seq, K.bw_matvec, npad,

@@ -37,7 +37,8 @@ class Springs:
 
     velocity_dependent = False
 
-    def __init__(self) -> None:
+    def __init__(self, *, layout: str | None = None) -> None:
+        self.layout = layout  # "csr", "ell" or None (ELL on CUDA when padding <= 2x)
         self._i: list[np.ndarray] = []
         self._j: list[np.ndarray] = []
         self._rest: list[np.ndarray] = []
@@ -118,13 +119,33 @@ class Springs:
         offsets = np.zeros(n + 1, np.int64)
         np.cumsum(counts, out=offsets[1:])
         codes = (other[order] << K.GROUP_BITS) | group[sid[order]]
+        rest_sorted = rest[sid[order]]
         d = model.device
-        self.offsets = wp.array(offsets.astype(np.int32), dtype=wp.int32, device=d)
+        nnz = int(offsets[-1])
+        kmax = int(counts.max()) if n else 0
+        layout = self.layout or ("ell" if d.is_cuda and kmax * n <= 2 * max(nnz, 1) else "csr")
+        if layout not in ("csr", "ell"):
+            raise ValueError(f"spring table layout must be 'csr' or 'ell', got '{layout}'")
+        self.table_layout = layout
+        if layout == "ell":
+            # entry k of particle i at k * n + i: a warp's threads read consecutive words
+            k = np.arange(nnz) - np.repeat(offsets[:-1], counts)
+            dest = k * n + np.repeat(np.arange(n), counts)
+            ell_codes = np.zeros(max(kmax * n, 1), np.int64)
+            ell_rest = np.zeros(max(kmax * n, 1), np.float64)
+            ell_codes[dest], ell_rest[dest] = codes, rest_sorted
+            codes, rest_sorted = ell_codes, ell_rest
+            base, self.stride = np.arange(n), n
+        else:
+            base, self.stride = offsets[:-1], 1
+        self.base = wp.array(base.astype(np.int32), dtype=wp.int32, device=d)
+        self.count = wp.array(counts.astype(np.int32), dtype=wp.int32, device=d)
         self.codes = wp.array(codes.astype(np.int32), dtype=wp.int32, device=d)
-        self.rest = wp.array(rest[sid[order]].astype(np.float32), dtype=wp.float32, device=d)
+        self.rest = wp.array(rest_sorted.astype(np.float32), dtype=wp.float32, device=d)
         gkc = pairs.astype(np.float32) if len(pairs) else np.zeros((1, 2), np.float32)
         self.group_kc = wp.array(gkc, dtype=wp.vec2, device=d)
         # the upper half (partner index > owner), for the CPU single-pass step
+        codes = (other[order] << K.GROUP_BITS) | group[sid[order]]
         up = other[order] > owner[order]
         up_owner = owner[order][up]
         up_counts = np.bincount(up_owner, minlength=n) if up_owner.size else np.zeros(n, np.int64)
@@ -152,13 +173,13 @@ class Springs:
                       outputs=[forces], device=model.device)
             return
         wp.launch(K.accumulate_springs, dim=model.particle_count,
-                  inputs=[self.offsets, self.codes, self.rest, self.group_kc,
+                  inputs=[*self.kernel_args(),
                           state.particle_x, state.particle_v],
                   outputs=[forces], device=model.device)
 
     def kernel_args(self) -> list:
-        """The CSR table as kernel arguments (offsets, codes, rest, group_kc)."""
-        return [self.offsets, self.codes, self.rest, self.group_kc]
+        """The spring table as kernel arguments (base, count, stride, codes, rest, group_kc)."""
+        return [self.base, self.count, self.stride, self.codes, self.rest, self.group_kc]
 
     def omega_max(self, model=None) -> tuple[float, float]:
         """Gershgorin bounds of the stiffest mode: (omega_max [rad/s], gamma_max [1/s]) with
