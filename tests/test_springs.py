@@ -401,3 +401,15 @@ def test_cloth_air_pressure_on_a_plate(angle_deg):
     total = f.numpy().sum(0)
     expect = 0.5 * rho * cf * 0.8 * 0.5 * (w * math.cos(a)) ** 2  # normal = +z
     np.testing.assert_allclose(total, [0.0, 0.0, expect], rtol=1e-5, atol=1e-7)
+
+
+@pytest.mark.parametrize("integrator", ["velocity_verlet", "rk4"])
+def test_core_integrators_with_springs(integrator):
+    """Other core integrators run the springs as an ordinary coupled force (CPU: per-spring
+    scatter) and keep the analytic two-mass period."""
+    m1, m2, k = 1.0, 3.0, 100.0
+    model = two_mass(m1, m2, k)
+    d, _ = record(model, "springs", 200, 2, 300, lambda x: x[1, 0] - x[0, 0] - 1.0,
+                  integrator=integrator)
+    t = np.arange(1, 301) / 200
+    assert zero_crossing_period(t, d) == pytest.approx(2 * math.pi * math.sqrt(0.75 / k), rel=2e-3)
