@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import sim
-from sim.procedural import Emitter, EmitterConfig
+from sim.procedural import Emitter, EmitterConfig, PoolOverflowWarning
 
 
 def _sim(configs, *, fps=30.0, substeps=1, sentinels=False, gravity=(0.0, -9.81, 0.0)):
@@ -56,10 +56,11 @@ def test_no_particle_outlives_its_lifetime():
 
 
 def test_overflow_is_reported_and_stays_in_the_pool():
-    s, (em,) = _sim([EmitterConfig(rate=300.0, capacity=10, lifetime=10.0, seed=3)],
-                    sentinels=True)
+    s, (em,) = _sim([EmitterConfig(rate=300.0, capacity=10, lifetime=10.0, seed=3,
+                                   overflow_check_every=3)], sentinels=True)
     x0 = s.state.particle_x.numpy()[[0, -1]].copy()
-    s.run(3)  # 10 requested per frame
+    with pytest.warns(PoolOverflowWarning, match="20 particles dropped"):
+        s.run(3)  # 10 requested per frame
     assert _alive(s, em).sum() == 10
     assert em.counters(s.state) == (10, 20)
     a = s.state.particle_alive.numpy()

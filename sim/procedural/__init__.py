@@ -5,7 +5,7 @@ scene graph of T.R.S nodes with keyframed and procedural channels (see docs/proc
 from . import schema as _schema  # noqa: F401  (registers the procedural scene sections)
 from .animation import CarRig, Channel, CurvePath, LookAt, slerp
 from .boids import Boids, BoidsConfig, order_parameter
-from .emitters import Emitter, EmitterConfig
+from .emitters import Emitter, EmitterConfig, PoolOverflowWarning
 from .lsystem import Leaf, LSystem, Segment, add_to_graph, turtle
 from .scenegraph import (
     CameraNode,
@@ -33,6 +33,7 @@ __all__ = [
     "LSystem",
     "Leaf",
     "LookAt",
+    "PoolOverflowWarning",
     "Prototype",
     "SceneGraph",
     "Segment",

@@ -26,6 +26,7 @@ the emission serial number).
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -38,6 +39,10 @@ SHAPES = {"point": K.SHAPE_POINT, "disk": K.SHAPE_DISK, "sphere": K.SHAPE_SPHERE
 EVENTS = {"none": K.EVENT_NONE, "apex": K.EVENT_APEX, "death": K.EVENT_DEATH}
 EXTRA_KEYS = ("particle_lifetime", "particle_size", "particle_opacity",
               "particle_birth_color", "particle_id")
+
+
+class PoolOverflowWarning(RuntimeWarning):
+    """An emitter asked for more particles than its pool had free slots."""
 
 
 def _mix(*vals: int) -> int:
@@ -76,6 +81,9 @@ class EmitterConfig:
         mesh_points, mesh_indices: The surface for shape "mesh".
         subframe: Spread births over the frame (position/age offset by a random fraction).
         seed: Random seed (combined with the emitter index and the frame).
+        overflow_check_every: Every this many frames ``post_frame`` reads the 8-byte
+            counter and warns (``PoolOverflowWarning``) if requests were dropped since the
+            last check; 0 never reads.
     """
 
     name: str = "emitter"
@@ -109,6 +117,7 @@ class EmitterConfig:
     mesh_indices: np.ndarray | None = None
     subframe: bool = True
     seed: int = 0
+    overflow_check_every: int = 30
 
 
 class Emitter:
@@ -160,6 +169,7 @@ class Emitter:
         self.emitted_host = 0  # particles asked for by rate + bursts so far
         self.bursts_done = 0
         self._dt = 0.0
+        self._overflow_seen = 0
         builder.add_controller(self)
 
     # -- wiring ------------------------------------------------------------------------
@@ -359,6 +369,14 @@ class Emitter:
                            ex["particle_birth_color"], state.particle_color, ex["particle_size"],
                            ex["particle_opacity"], *ev],
                   device=model.device)
+        every = int(self.config.overflow_check_every)
+        if every > 0 and self.frame % every == 0:
+            dropped = self.overflow(state)
+            if dropped > self._overflow_seen:
+                warnings.warn(f"emitter '{self.name}': {dropped - self._overflow_seen} particles "
+                              f"dropped in the last {every} frames (pool of {self.capacity} "
+                              f"full); raise its capacity", PoolOverflowWarning, stacklevel=2)
+                self._overflow_seen = dropped
 
     # -- diagnostics and checkpoints ---------------------------------------------------
     def counters(self, state) -> tuple[int, int]:
@@ -372,9 +390,10 @@ class Emitter:
 
     def state_dict(self) -> dict:
         return {"frame": self.frame, "emitted_host": self.emitted_host,
-                "bursts_done": self.bursts_done}
+                "bursts_done": self.bursts_done, "overflow_seen": self._overflow_seen}
 
     def load_state_dict(self, d: dict) -> None:
         self.frame = int(d["frame"])
         self.emitted_host = int(d["emitted_host"])
         self.bursts_done = int(d["bursts_done"])
+        self._overflow_seen = int(d.get("overflow_seen", 0))
