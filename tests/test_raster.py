@@ -491,3 +491,25 @@ def test_keyed_visibility_equals_the_ordered_pass(func, hs, small_area):
         assert 0 < pairs[0] < pairs[1] / 2
     else:
         assert pairs[0] == 0
+
+
+def test_software_matches_moderngl_on_the_gallery(run_scene):
+    """The same Frame through the GL renderer (Mesa llvmpipe here): edges (SSAA vs the GL
+    path's multisampling), hidden surfaces and every shading/light mode agree."""
+    pytest.importorskip("moderngl")
+    from render.gl import GLRenderer
+
+    shot = run_scene("scenes/shading_gallery.toml", frames=0)
+    f = shot.frame()
+    try:
+        gl = GLRenderer(160, 108, samples=2)
+    except Exception as exc:  # no EGL on this machine: nothing to compare against
+        pytest.skip(f"no standalone GL context: {exc}")
+    try:
+        b = gl.render(f).astype(int)
+    finally:
+        gl.release()
+    a = Rasterizer(160, 108, samples=2).render(f).astype(int)
+    close = np.all(np.abs(a - b)[..., :3] <= 1, axis=-1)
+    assert close.mean() >= 0.999, f"{close.mean():.5f} of pixels within 1/255 of moderngl"
+    assert len(np.unique(a[..., :3].reshape(-1, 3), axis=0)) > 500
