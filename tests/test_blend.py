@@ -189,3 +189,29 @@ def test_blend_errors_name_the_material():
         make_material(Material("m", blend=("SRC_ALPHA_PLUS", "ONE")))
     with pytest.raises(ValueError, match="blend_equation_alpha"):
         make_material(Material("m", blend=("ONE", "ONE"), params={"blend_equation_alpha": "xor"}))
+
+
+def test_translucent_particles_are_composited_back_to_front(device):
+    """Three overlapping unlit spheres with alpha blending, listed near-first: the result is
+    the far-to-near over composite; a permutation of the arrays gives the same bits."""
+    pos = [[0.0, 0.0, 1.0], [0.05, 0.0, 0.0], [-0.05, 0.0, -1.0]]  # near ... far
+    col = [[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]]
+    op = [0.5, 0.4, 0.8]
+    r0 = np.array([0.1, 0.1, 0.1])
+    mats = [_unlit("bg", tuple(r0)),
+            _unlit("spark", (1, 1, 1), 1.0, blend=("SRC_ALPHA", "ONE_MINUS_SRC_ALPHA"))]
+    bg = _quad("bg", -3.0, "bg", half=3.0)
+    img = _linear(_frame([bg], mats, [_points(pos, col, opacity=op)]))
+    want = r0
+    for k in (2, 1, 0):  # far to near
+        want = op[k] * np.asarray(col[k]) + (1 - op[k]) * want
+    np.testing.assert_allclose(img[H // 2, W // 2, :3], want, atol=1e-6)
+    perm = [1, 2, 0]
+    img2 = _linear(_frame([bg], mats, [_points(np.take(pos, perm, 0), np.take(col, perm, 0),
+                                               opacity=np.take(op, perm))]))
+    assert np.array_equal(img, img2)
+    # premultiplied particles give the same color
+    mats_p = [mats[0], _unlit("spark", (1, 1, 1), 1.0, blend=("ONE", "ONE_MINUS_SRC_ALPHA"),
+                              params={"premultiplied": True})]
+    img3 = _linear(_frame([bg], mats_p, [_points(pos, col, opacity=op)]))
+    np.testing.assert_allclose(img3[..., :3], img[..., :3], atol=1e-6)

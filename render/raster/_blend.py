@@ -322,3 +322,234 @@ class AdditivePoints:
         ], outputs=[self.acc], device=dev)
         wp.launch(resolve_additive, dim=(h, w), inputs=[self.acc], outputs=[fb.color],
                   device=dev)
+
+
+# -- alpha-blended particles: sorted back to front, composited per pixel ----------------------
+PTILE = wp.constant(16)  # tile edge [samples] of the point bins (as the triangle pipeline's)
+
+
+@wp.kernel
+def setup_blended_points(
+    # Points:
+    positions: wp.array[wp.vec3],
+    radii: wp.array[float],
+    alive: wp.array[wp.int32],
+    use_alive: int,
+    start: int,
+    # Camera:
+    vp: wp.mat44,
+    radius_scale: float,
+    ortho: int,
+    width: int,
+    height: int,
+    max_radius_px: float,
+    # Out:
+    bbox_out: wp.array[wp.vec4i],  # inclusive pixel bounds; x1 < x0 when not drawn
+    key_out: wp.array[float],  # minus the centre's window depth: far particles first
+    order_out: wp.array[wp.int32],
+):
+    i = wp.tid()
+    pid = start + i
+    order_out[i] = i
+    key_out[i] = 0.0
+    bbox_out[i] = wp.vec4i(1, 1, 0, 0)
+    if use_alive != 0:
+        if alive[pid] == 0:
+            return
+    c = positions[pid]
+    clip = vp * wp.vec4(c[0], c[1], c[2], 1.0)
+    w = clip[3]
+    if w <= 0.0:
+        return
+    cx = (clip[0] / w * 0.5 + 0.5) * float(width)
+    cy = (0.5 - clip[1] / w * 0.5) * float(height)
+    rpx = radii[pid] * radius_scale
+    if ortho == 0:
+        rpx = rpx / w
+    rpx = wp.min(rpx * 1.25 + 1.0, max_radius_px)
+    x0 = wp.max(int(wp.floor(cx - rpx)), 0)
+    x1 = wp.min(int(wp.ceil(cx + rpx)), width - 1)
+    y0 = wp.max(int(wp.floor(cy - rpx)), 0)
+    y1 = wp.min(int(wp.ceil(cy + rpx)), height - 1)
+    if x1 < x0 or y1 < y0:
+        return
+    bbox_out[i] = wp.vec4i(x0, y0, x1, y1)
+    key_out[i] = -(0.5 * clip[2] / w + 0.5)
+
+
+@wp.kernel
+def count_point_tiles(order: wp.array[wp.int32], bbox: wp.array[wp.vec4i],
+                      count_out: wp.array[wp.int32]):
+    s = wp.tid()
+    b = bbox[order[s]]
+    cnt = int(0)  # noqa: UP018 (a typed, mutable Warp local)
+    if b[2] >= b[0] and b[3] >= b[1]:
+        cnt = (b[2] / PTILE - b[0] / PTILE + 1) * (b[3] / PTILE - b[1] / PTILE + 1)
+    count_out[s] = cnt
+
+
+@wp.kernel
+def bin_points(order: wp.array[wp.int32], bbox: wp.array[wp.vec4i],
+               counts: wp.array[wp.int32], offsets: wp.array[wp.int32], tiles_x: int,
+               tile_key_out: wp.array[wp.int32], point_out: wp.array[wp.int32]):
+    """(tile, particle) pairs in back-to-front order; a stable sort by tile keeps it."""
+    s = wp.tid()
+    cnt = counts[s]
+    if cnt == 0:
+        return
+    i = order[s]
+    b = bbox[i]
+    o = offsets[s] - cnt
+    for ty in range(b[1] / PTILE, b[3] / PTILE + 1):
+        for tx in range(b[0] / PTILE, b[2] / PTILE + 1):
+            tile_key_out[o] = ty * tiles_x + tx
+            point_out[o] = i
+            o += 1
+
+
+@wp.kernel
+def point_tile_ranges(keys: wp.array[wp.int32], count: int, start_out: wp.array[wp.int32],
+                      end_out: wp.array[wp.int32]):
+    i = wp.tid()
+    k = keys[i]
+    if i == 0 or keys[i - 1] != k:
+        start_out[k] = i
+    if i == count - 1 or keys[i + 1] != k:
+        end_out[k] = i + 1
+
+
+@wp.kernel
+def composite_points(
+    # Bins:
+    tile_start: wp.array[wp.int32],
+    tile_end: wp.array[wp.int32],
+    tile_points: wp.array[wp.int32],
+    tiles_x: int,
+    # Points:
+    positions: wp.array[wp.vec3],
+    radii: wp.array[float],
+    colors: wp.array[wp.vec3],
+    opacity: wp.array[float],
+    use_opacity: int,
+    start: int,
+    # Camera and look:
+    vp: wp.mat44,
+    inv_vp: wp.mat44,
+    ortho: int,
+    eye: wp.vec3,
+    view_dir: wp.vec3,
+    lights: Lights,
+    material: SurfaceMaterial,
+    width: int,
+    height: int,
+    # Buffers (in/out):
+    depth: wp.array2d[float],
+    color: wp.array2d[wp.vec4],
+):
+    """One thread per sample walks its tile's particles far to near: ray-sphere hit in
+    front of the depth buffer -> shaded impostor color -> the material's blend equation.
+    No atomics: the order is the sort's, the same on every device."""
+    tid = wp.tid()
+    tile = tid / (PTILE * PTILE)
+    local = tid - tile * PTILE * PTILE
+    ty = tile / tiles_x
+    x = (tile - ty * tiles_x) * PTILE + local % PTILE
+    y = ty * PTILE + local / PTILE
+    if x >= width or y >= height:
+        return
+    zbuf = depth[y, x]
+    dst = color[y, x]
+    o, d = pixel_ray(float(x) + 0.5, float(y) + 0.5, float(width), float(height), inv_vp)
+    for k in range(tile_start[tile], tile_end[tile]):
+        i = tile_points[k]
+        pid = start + i
+        c = positions[pid]
+        t = ray_sphere(o, d, c, radii[pid])
+        if t >= 0.0:
+            p = o + d * t
+            pc = vp * wp.vec4(p[0], p[1], p[2], 1.0)
+            z = 0.5 * pc[2] / pc[3] + 0.5
+            if z >= 0.0 and z < zbuf:
+                n = wp.normalize(p - c)
+                v = wp.normalize(eye - p)
+                if ortho != 0:
+                    v = -view_dir
+                rgb = shade(lights, p, n, v, colors[pid], material)
+                if material.shading == 3:  # unlit: the particle's color plus emission
+                    rgb = colors[pid] + material.emission
+                a = material.alpha
+                if use_opacity != 0:
+                    a = a * opacity[pid]
+                if material.premultiplied != 0:
+                    rgb = rgb * a
+                dst = blend_rgba(wp.vec4(rgb[0], rgb[1], rgb[2], a), dst, material)
+                if material.depth_write != 0:
+                    zbuf = z
+    color[y, x] = dst
+    depth[y, x] = zbuf
+
+
+class BlendedPoints:
+    """Point sets with a non-additive blend (translucent droplets, smoke): particles sorted
+    back to front by their centre depth, binned into 16 x 16 tiles in that order, and
+    composited per sample by the material's factors and equations. One host read (the
+    number of tile pairs, to size the sort)."""
+
+    def __init__(self):
+        self._pool: dict[str, wp.array] = {}
+
+    def _get(self, name, n, dtype, device):
+        a = self._pool.get(name)
+        n = max(int(n), 1)
+        if a is None or a.shape[0] < n or a.device != device:
+            a = wp.zeros(max(n, int(1.5 * (a.shape[0] if a is not None else 0))), dtype=dtype,
+                         device=device)
+            self._pool[name] = a
+        return a
+
+    def draw(self, fb, pts, material: SurfaceMaterial, *, view, proj, eye, ortho: bool,
+             lights: Lights) -> None:
+        n = pts.size
+        if n <= 0:
+            return
+        w, h, dev = fb.sample_width, fb.sample_height, fb.device
+        tiles_x, tiles_y = -(-w // int(PTILE)), -(-h // int(PTILE))
+        vp = (proj @ view).astype(np.float32)
+        inv_vp = np.linalg.inv(proj @ view).astype(np.float32)
+        bbox = self._get("bbox", n, wp.vec4i, dev)
+        keys = self._get("keys", 2 * n, wp.float32, dev)
+        order = self._get("order", 2 * n, wp.int32, dev)
+        dummy_i = self._get("dummy_i", 1, wp.int32, dev)
+        dummy_f = self._get("dummy_f", 1, wp.float32, dev)
+        wp.launch(setup_blended_points, dim=n, inputs=[
+            pts.positions, pts.radii, pts.alive if pts.alive is not None else dummy_i,
+            0 if pts.alive is None else 1, int(pts.start), wp.mat44(vp),
+            float(proj[1, 1] * 0.5 * h), 1 if ortho else 0, w, h, float(max(w, h)),
+        ], outputs=[bbox, keys, order], device=dev)
+        wp.utils.radix_sort_pairs(keys, order, n)
+        counts = self._get("counts", n, wp.int32, dev)
+        offs = self._get("offsets", n, wp.int32, dev)
+        wp.launch(count_point_tiles, dim=n, inputs=[order, bbox], outputs=[counts], device=dev)
+        wp.utils.array_scan(counts[:n], offs[:n], inclusive=True)
+        npairs = int(offs[n - 1:n].numpy()[0])  # the one host read
+        if npairs == 0:
+            return
+        tkeys = self._get("tile_keys", 2 * npairs, wp.int32, dev)
+        tpts = self._get("tile_points", 2 * npairs, wp.int32, dev)
+        wp.launch(bin_points, dim=n, inputs=[order, bbox, counts, offs, tiles_x],
+                  outputs=[tkeys, tpts], device=dev)
+        bits = max(1, int(tiles_x * tiles_y - 1).bit_length())
+        wp.utils.radix_sort_pairs(tkeys, tpts, npairs, 0, bits)
+        ts = self._get("tile_start", tiles_x * tiles_y, wp.int32, dev)
+        te = self._get("tile_end", tiles_x * tiles_y, wp.int32, dev)
+        ts.zero_()
+        te.zero_()
+        wp.launch(point_tile_ranges, dim=npairs, inputs=[tkeys, npairs], outputs=[ts, te],
+                  device=dev)
+        view_dir = -np.asarray(view[2, :3], np.float32)
+        wp.launch(composite_points, dim=tiles_x * tiles_y * int(PTILE) ** 2, inputs=[
+            ts, te, tpts, tiles_x, pts.positions, pts.radii, pts.colors,
+            pts.opacity if pts.opacity is not None else dummy_f, 0 if pts.opacity is None else 1,
+            int(pts.start), wp.mat44(vp), wp.mat44(inv_vp), 1 if ortho else 0,
+            wp.vec3(*np.asarray(eye, np.float32)), wp.vec3(*view_dir), lights, material, w, h,
+        ], outputs=[fb.depth, fb.color], device=dev)

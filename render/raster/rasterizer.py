@@ -14,7 +14,7 @@ import warp as wp
 
 from ..camera import camera_matrices
 from ..frame import Frame
-from ._blend import AdditivePoints, is_additive
+from ._blend import AdditivePoints, BlendedPoints, is_additive
 from ._shading import make_lights, make_material
 from .framebuffer import Framebuffer
 from .points import draw_points
@@ -88,16 +88,25 @@ class Rasterizer:
             for ls in frame.lines:
                 draw_lines(fb, ls, view=view, proj=proj, clip=self.line_clip,
                            raster=self.line_raster)
-        additive = []
+        additive, blended = [], []
         for pts in frame.points:
             mat = make_material(frame.material(pts.material))
             if is_additive(mat):  # emissive sparks: added after every other surface
                 additive.append((pts, mat))
                 continue
+            if mat.blended:  # translucent particles: sorted, composited after the meshes
+                blended.append((pts, mat))
+                continue
             draw_points(fb, pts.positions, pts.radii, pts.colors, pts.alive, start=pts.start,
                         count=pts.size, view=view, proj=proj, eye=frame.camera.eye, ortho=ortho,
                         lights=lights, material=mat)
         self.triangles.blend(fb)
+        if blended:
+            if getattr(self, "_blended_points", None) is None:
+                self._blended_points = BlendedPoints()
+            for pts, mat in blended:
+                self._blended_points.draw(fb, pts, mat, view=view, proj=proj,
+                                          eye=frame.camera.eye, ortho=ortho, lights=lights)
         if additive:
             if getattr(self, "_additive", None) is None:
                 self._additive = AdditivePoints()
