@@ -147,12 +147,15 @@ def test_forest_branches_become_one_point_instancer(tmp_path):
     assert validate(stage).errors == []
     inst = [UsdGeom.PointInstancer(p) for p in stage.Traverse() if p.IsA(UsdGeom.PointInstancer)
             and str(p.GetPath()).startswith("/World/Graph/")]
-    assert len(inst) == 1
-    ids = np.array(inst[0].GetIdsAttr().Get(0))
-    assert len(ids) > 512
-    xf = inst[0].ComputeInstanceTransformsAtTime(Usd.TimeCode(0), Usd.TimeCode(0))
-    got = np.array([_np_matrix(m) for m in xf])
-    want = worlds[0][ids]
-    np.testing.assert_allclose(got[:, :3, 3], want[:, :3, 3], atol=1e-5)  # positions exact
-    scale = np.linalg.norm(want[:, :3, :3], axis=1).max()
-    np.testing.assert_allclose(got[:, :3, :3], want[:, :3, :3], atol=2e-3 * scale)  # quath
+    # one instancer per symbol used more than 512 times: the branches (and leaves, if on)
+    branch = [i for i in inst if "branch" in i.GetPath().name]
+    assert len(branch) == 1 and len(inst) <= 2
+    assert len(np.array(branch[0].GetIdsAttr().Get(0))) > 512
+    for pi in inst:
+        ids = np.array(pi.GetIdsAttr().Get(0))
+        xf = pi.ComputeInstanceTransformsAtTime(Usd.TimeCode(0), Usd.TimeCode(0))
+        got = np.array([_np_matrix(m) for m in xf])
+        want = worlds[0][ids]
+        np.testing.assert_allclose(got[:, :3, 3], want[:, :3, 3], atol=1e-5)  # positions exact
+        scale = np.linalg.norm(want[:, :3, :3], axis=1).max()
+        np.testing.assert_allclose(got[:, :3, :3], want[:, :3, :3], atol=2e-3 * scale)  # quath
