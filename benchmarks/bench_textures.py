@@ -10,6 +10,9 @@ light), work = shaded fragments:
 * ``blended fragments``: four full-screen layers alpha-blended (4 W H fragments shaded and
   blended, back to front), baseline: the same four layers opaque (z-buffer + deferred
   shading: W H fragments shaded).
+* ``additive particles`` / ``translucent particles``: 10^4 sphere impostors summed in
+  fixed point (SRC_ALPHA, ONE) / sorted and alpha-composited, baseline: the same particles
+  opaque (z-buffer impostors); work = particles.
 * ``moderngl textured``: plain moderngl (standalone EGL context) drawing the same grid with
   the same texture, trilinear-mipmapped, lit the same way, with readback; baseline: the
   software rasterizer's trilinear row. On this machine GL is Mesa llvmpipe (CPU).
@@ -121,6 +124,39 @@ def bench_blended_fragments(b: Bench) -> None:
           unit="fragments/s", baseline=f"opaque {LAYERS} layers (z-buffer, W H shaded)",
           baseline_timing=t_op, layers=LAYERS, resolution=f"{w}x{h}",
           opaque_frames_per_s=1.0 / t_op.median, blended_frames_per_s=1.0 / t_bl.median)
+
+
+@benchmark("textures")
+def bench_blended_particles(b: Bench) -> None:
+    from render.frame import Frame, Material, PointSetDrawable
+    from render.raster import Rasterizer
+
+    w, h = (64, 48) if b.smoke else (640, 360)
+    cam, lights = _look()
+    r = Rasterizer(w, h)
+    for n in b.sizes([10**4], smoke=[300]):
+        rng = np.random.default_rng(0)
+        pos = rng.uniform([-1.6, -0.9, -0.5], [1.6, 0.9, 0.5], (n, 3)).astype(np.float32)
+        rad = np.full(n, 0.6 / np.sqrt(n), np.float32)
+        col = rng.uniform(0.1, 0.6, (n, 3)).astype(np.float32)
+
+        def frame(blend):
+            pts = PointSetDrawable("p", wp.array(pos, dtype=wp.vec3, device=b.device),
+                                   wp.array(rad, dtype=wp.float32, device=b.device),
+                                   wp.array(col, dtype=wp.vec3, device=b.device))
+            mat = Material("particles", alpha=0.5, shading=3, blend=blend)
+            return Frame(0, 0.0, cam, lights, {"particles": mat}, points=[pts],
+                         device=wp.get_device(b.device))
+
+        opaque = frame(None)
+        t_op = b.time(lambda f=opaque: r.render_device(f))
+        for name, blend in (("additive particles", ("SRC_ALPHA", "ONE")),
+                            ("translucent particles", ("SRC_ALPHA", "ONE_MINUS_SRC_ALPHA"))):
+            f = frame(blend)
+            t = b.time(lambda f=f: r.render_device(f))
+            b.add(name, n=n, timing=t, work=float(n), unit="particles/s",
+                  baseline="opaque impostors (same particles)", baseline_timing=t_op,
+                  resolution=f"{w}x{h}", opaque_rate=n / t_op.median)
 
 
 _VS = """
