@@ -140,7 +140,7 @@ def bench_blended_particles(b: Bench) -> None:
         rad = np.full(n, 0.6 / np.sqrt(n), np.float32)
         col = rng.uniform(0.1, 0.6, (n, 3)).astype(np.float32)
 
-        def frame(blend):
+        def frame(blend, pos=pos, rad=rad, col=col):
             pts = PointSetDrawable("p", wp.array(pos, dtype=wp.vec3, device=b.device),
                                    wp.array(rad, dtype=wp.float32, device=b.device),
                                    wp.array(col, dtype=wp.vec3, device=b.device))
