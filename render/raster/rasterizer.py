@@ -2,8 +2,9 @@
 
 Stage order per frame: clear -> opaque meshes (``triangles.TrianglePipeline``: transform,
 clip, cull, setup, bin, rasterize + z-buffer, shade) -> lines (``lines``) -> points
-(``points``, depth-tested against the meshes) -> blended meshes (blend stage) -> resolve
-(SSAA box filter, sRGB). Everything stays on the frame's device; the host sees
+(``points``, depth-tested against the meshes) -> blended meshes (blend stage, back to
+front) -> translucent then additive point sets (``_blend``) -> resolve (SSAA box filter,
+sRGB). Everything stays on the frame's device; the host sees
 pixels only when :meth:`Rasterizer.render` copies the resolved image back.
 """
 
