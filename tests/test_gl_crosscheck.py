@@ -195,30 +195,49 @@ def test_lines_differ_by_rasterization_rule_only(gl_ctx):
     assert not (ma & blue_a).any() and not (mb & blue_b).any()
 
 
-def test_forest_differs_by_depth_ties_only(gl_ctx):
-    """Difference by design (z-fighting): the shipped forest's branch segments overlap by
-    less than the depth resolution at 30 m with near = 0.05 m (both buffers resolve 2^-24
-    in window depth, ~2 mm there), and the two renderers round window depth differently, so
-    they pick different winners on a few % of pixels (measured 2.9 %). With near = 5 m
-    (100x finer depth in metres) the same frame meets the agreement criterion, and the
-    coverage is the same at both: only the visible surface differs."""
-    import dataclasses
+def thicket_frame(near: float, *, trees: int = 100, segments: int = 12) -> Frame:
+    """Far-away 'branches': chains of thin cylinders, each overlapping the next by half its
+    length (as L-system segments do), seen from 40 m."""
+    rng = np.random.default_rng(0)
+    inst = []
+    for _ in range(trees):
+        p = np.array([rng.uniform(-8, 8), 0.0, rng.uniform(-8, 8)])
+        rot = np.eye(3)
+        for _ in range(segments):
+            a = rng.normal(0.0, 0.35)
+            rot = rot @ np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+            m = np.eye(4)
+            m[:3, :3], m[:3, 3] = rot @ np.diag([0.12, 0.7, 0.12]), p
+            inst.append(m.astype(np.float32))
+            p = p + rot @ np.array([0.0, 0.35, 0.0])
+    mesh = primitives.mesh_drawable("branches", primitives.cylinder(0.5, 1.0, segments=8),
+                                    material="bark", instances=np.stack(inst))
+    bark = Material("bark", kd=(0.4, 0.28, 0.15), ks=(0.1, 0.1, 0.1), shading=Shading.PHONG)
+    return Frame(0, 0.0, Camera(eye=(0, 16, 38), target=(0, 3, 0), near=near, far=300.0),
+                 [Light(kind=LightKind.AMBIENT, ambient=(0.2, 0.2, 0.2)),
+                  Light(kind=LightKind.DIRECTIONAL, direction=(-0.5, -1.0, -0.4))],
+                 {"bark": bark}, meshes=[mesh], background=(0.6, 0.7, 0.9))
 
-    import render
 
-    fr = render.load("forest", device="cpu", frames=0).frame()
+def test_depth_ties_differ_by_design(gl_ctx):
+    """Difference by design (z-fighting): overlapping segments whose surfaces lie closer
+    than the depth resolution (both buffers resolve 2^-24 of window depth: ~2 mm at 40 m
+    with near = 0.05 m) get different winners, because the renderers round window depth
+    differently (the shipped forest shows it on ~3 % of its pixels). The coverage is the
+    same; only the visible surface differs, and less so with a 100x larger near plane
+    (100x finer depth in metres), where the frame meets the agreement criterion."""
     results = {}
     for near in (0.05, 5.0):
-        fr.camera = dataclasses.replace(fr.camera, near=near)
+        fr = thicket_frame(near)
         a = Rasterizer(160, 90, samples=2).render(fr)
         b = GLRenderer(160, 90, samples=2, ctx=gl_ctx).render(fr)
         results[near] = agreement(a, b)
         cov_a = (a[..., :3] != a[0, 0, :3]).any(-1)
         cov_b = (b[..., :3] != b[0, 0, :3]).any(-1)
-        assert np.mean(cov_a != cov_b) < 0.002
+        assert cov_a.mean() > 0.03 and np.mean(cov_a != cov_b) < 0.002
     psnr, within = results[5.0]
     assert psnr >= 35.0 and within >= 0.99, results
-    assert within >= results[0.05][1], results
+    assert within > results[0.05][1], results  # the mismatches are depth ties
 
 
 BLEND_CASES = {
