@@ -72,12 +72,19 @@ class Rasterizer:
                                               device)
         return self.fb
 
+    def _lights(self, lights, device):
+        """The packed lights, re-uploaded only when a light changes (no per-frame copies)."""
+        key = (str(device), repr(lights))
+        if getattr(self, "_lights_key", None) != key:
+            self._lights_key, self._lights_struct = key, make_lights(lights, device)
+        return self._lights_struct
+
     def draw(self, frame: Frame) -> Framebuffer:
         """Run the pipeline for ``frame``; the result stays in the framebuffer."""
         fb = self._framebuffer(frame.device)
         fb.clear(frame.background)
         view, proj = camera_matrices(frame.camera, fb.sample_width, fb.sample_height)
-        lights = make_lights(frame.lights, fb.device)
+        lights = self._lights(frame.lights, fb.device)
         ortho = frame.camera.projection == "orthographic"
         hs = self.hidden_surface or getattr(frame, "hidden_surface", None) or "zbuffer"
         painter = HiddenSurface(hs) == HiddenSurface.PAINTER
