@@ -146,39 +146,6 @@ def spring_energy(
     wp.atomic_add(energy, 0, wp.float64(e_sum))
 
 
-@wp.func
-def finish_particle(
-    tid: int,
-    x: wp.vec3,
-    v: wp.vec3,
-    f: wp.vec3,
-    w: float,
-    mass: wp.array[float],
-    radius: wp.array[float],
-    params: ForceParams,
-    colliders: ColliderParams,
-    guard: GuardParams,
-    dt: float,
-    substep: int,
-    flags: int,
-):
-    """Semi-implicit Euler of one free particle under the coupled force f plus the local
-    forces, then the colliders and the divergence guard. Optional terms are skipped by
-    ``flags``; the guard's full check runs only when a cheap test (NaN-safe: comparisons
-    with NaN are false) sees a problem."""
-    a = params.gravity + f * w
-    if flags & FLAG_DRAG != 0:
-        a = (local_force(v, mass[tid], params) + f) * w
-    v_new = v + a * dt
-    x_new = x + v_new * dt
-    if flags & FLAG_COLLIDE != 0:
-        x_new, v_new = collide(x_new, v_new, radius[tid], colliders)
-    ms = guard.max_speed
-    if not (wp.length_sq(v_new) <= ms * ms and wp.length_sq(x_new) < 1.0e36):
-        guard_check(tid, x_new, v_new, substep, guard)
-    return x_new, v_new
-
-
 @wp.kernel
 def step_semi_implicit(
     # Model:
@@ -209,7 +176,9 @@ def step_semi_implicit(
     v_out: wp.array[wp.vec3],
     time_out: wp.array[wp.float64],
 ):
-    """Springs + local forces + semi-implicit Euler + colliders + guard, fused.
+    """Springs + local forces + semi-implicit Euler + colliders + guard, fused. Optional
+    terms are skipped by ``flags``; the guard's full check runs only when a cheap test
+    (NaN-safe: comparisons with NaN are false) sees a problem.
 
     ``has_other``: 0 = springs gathered here and nothing else; 1 = also add f_other;
     2 = f_other already holds every coupled force (the CPU scatter path): add it and clear
@@ -235,72 +204,99 @@ def step_semi_implicit(
     f = fo
     if has_other != 2:
         f = f + spring_gather(tid, x, v, base, count, stride, codes, rest, group_kc, x_in, v_in)
-    x_new, v_new = finish_particle(tid, x, v, f, w, mass, radius, params, colliders, guard, dt,
-                                   substep, flags)
+    # (the epilogue is written out in both step kernels: a @wp.func taking the collider
+    # struct by value costs a ~700 B copy per particle on the CPU)
+    a = params.gravity + f * w
+    if flags & FLAG_DRAG != 0:
+        a = (local_force(v, mass[tid], params) + f) * w
+    v_new = v + a * dt
+    x_new = x + v_new * dt
+    if flags & FLAG_COLLIDE != 0:
+        x_new, v_new = collide(x_new, v_new, radius[tid], colliders)
+    ms = guard.max_speed
+    if not (wp.length_sq(v_new) <= ms * ms):  # NaN-safe; x stays finite while v does
+        guard_check(tid, x_new, v_new, substep, guard)
     x_out[tid] = x_new
     v_out[tid] = v_new
 
 
-@wp.kernel
-def step_semi_implicit_serial(
-    # Model:
-    mass: wp.array[float],
-    inv_mass: wp.array[float],
-    radius: wp.array[float],
-    params: ForceParams,
-    colliders: ColliderParams,
-    guard: GuardParams,
-    up_offsets: wp.array[wp.int32],  # CSR of the springs to higher-index partners only
-    up_codes: wp.array[wp.int32],
-    up_rest: wp.array[float],
-    group_kc: wp.array[wp.vec2],
-    # State in:
-    x_in: wp.array[wp.vec3],
-    v_in: wp.array[wp.vec3],
-    alive: wp.array[wp.int32],
-    time_in: wp.array[wp.float64],
-    dt: float,
-    substep: int,
-    flags: int,
-    # Scratch (in / out): forces carried forward to higher particles; zero between steps,
-    # and may hold other coupled forces accumulated before this launch
-    f_acc: wp.array[wp.vec3],
-    # State out:
-    x_out: wp.array[wp.vec3],
-    v_out: wp.array[wp.vec3],
-    time_out: wp.array[wp.float64],
-):
-    """The CPU path of the fused step: one pass, each spring evaluated once.
+def _make_step_serial(has_drag: bool, has_colliders: bool):
+    @wp.kernel
+    def step_semi_implicit_serial(
+        # Model:
+        mass: wp.array[float],
+        inv_mass: wp.array[float],
+        radius: wp.array[float],
+        params: ForceParams,
+        colliders: ColliderParams,
+        guard: GuardParams,
+        up_offsets: wp.array[wp.int32],  # CSR of the springs to higher-index partners only
+        up_codes: wp.array[wp.int32],
+        up_rest: wp.array[float],
+        group_kc: wp.array[wp.vec2],
+        # State in:
+        x_in: wp.array[wp.vec3],
+        v_in: wp.array[wp.vec3],
+        alive: wp.array[wp.int32],
+        time_in: wp.array[wp.float64],
+        dt: float,
+        substep: int,
+        flags: int,
+        # Scratch (in / out): forces carried forward to higher particles; zero between steps,
+        # and may hold other coupled forces accumulated before this launch
+        f_acc: wp.array[wp.vec3],
+        # State out:
+        x_out: wp.array[wp.vec3],
+        v_out: wp.array[wp.vec3],
+        time_out: wp.array[wp.float64],
+    ):
+        """The CPU path of the fused step: one pass, each spring evaluated once.
 
-    CPU kernels run their threads serially in index order, so when thread i runs, every
-    spring (j, i) with j < i has already added its force to f_acc[i]; thread i adds its own
-    springs (i, j > i) to both ends and then integrates particle i. Never launched on CUDA
-    (there the gather kernel, which needs no ordering, is used)."""
-    tid = wp.tid()
-    advance_time(tid, time_in, time_out, dt)
-    x = x_in[tid]
-    v = v_in[tid]
-    fs = f_acc[tid]
-    f_acc[tid] = wp.vec3(0.0)
-    for e in range(up_offsets[tid], up_offsets[tid + 1]):
-        code = up_codes[e]
-        j = code >> GROUP_BITS
-        fe = spring_pair_force(x_in[j] - x, v_in[j] - v, up_rest[e], group_kc[code & GROUP_MASK])
-        fs = fs + fe
-        f_acc[j] = f_acc[j] - fe
-    w = inv_mass[tid]
-    if alive[tid] == 0:
-        x_out[tid] = x
-        v_out[tid] = v
-        return
-    if w == 0.0:
-        x_out[tid] = x + v * dt
-        v_out[tid] = v
-        return
-    x_new, v_new = finish_particle(tid, x, v, fs, w, mass, radius, params, colliders, guard, dt,
-                                   substep, flags)
-    x_out[tid] = x_new
-    v_out[tid] = v_new
+        CPU kernels run their threads serially in index order, so when thread i runs, every
+        spring (j, i) with j < i has already added its force to f_acc[i]; thread i adds its own
+        springs (i, j > i) to both ends and then integrates particle i. Never launched on CUDA
+        (there the gather kernel, which needs no ordering, is used). Specialized at import
+        for the four (drag, colliders) combinations so absent terms cost nothing."""
+        tid = wp.tid()
+        advance_time(tid, time_in, time_out, dt)
+        x = x_in[tid]
+        v = v_in[tid]
+        fs = f_acc[tid]
+        f_acc[tid] = wp.vec3(0.0)
+        for e in range(up_offsets[tid], up_offsets[tid + 1]):
+            code = up_codes[e]
+            j = code >> GROUP_BITS
+            fe = spring_pair_force(x_in[j] - x, v_in[j] - v, up_rest[e], group_kc[code & GROUP_MASK])
+            fs = fs + fe
+            f_acc[j] = f_acc[j] - fe
+        w = inv_mass[tid]
+        if alive[tid] == 0:
+            x_out[tid] = x
+            v_out[tid] = v
+            return
+        if w == 0.0:
+            x_out[tid] = x + v * dt
+            v_out[tid] = v
+            return
+        a = params.gravity + fs * w
+        if wp.static(has_drag):
+            a = (local_force(v, mass[tid], params) + fs) * w
+        v_new = v + a * dt
+        x_new = x + v_new * dt
+        if wp.static(has_colliders):
+            x_new, v_new = collide(x_new, v_new, radius[tid], colliders)
+        # NaN-safe (comparisons with NaN are false); x stays finite while v does
+        ms = guard.max_speed
+        if not (wp.length_sq(v_new) <= ms * ms):
+            guard_check(tid, x_new, v_new, substep, guard)
+        x_out[tid] = x_new
+        v_out[tid] = v_new
+
+    return step_semi_implicit_serial
+
+
+# index: FLAG_DRAG | FLAG_COLLIDE bits
+STEP_SERIAL = [_make_step_serial(bool(f & FLAG_DRAG), bool(f & FLAG_COLLIDE)) for f in range(4)]
 
 
 # -- implicit Euler (Baraff-Witkin) with conjugate gradients ------------------------------------
@@ -576,7 +572,7 @@ def bw_finish(
     v_new = v + dv[tid]
     x_new, v_new = collide(x + v_new * h, v_new, radius[tid], colliders)
     ms = guard.max_speed
-    if not (wp.length_sq(v_new) <= ms * ms and wp.length_sq(x_new) < 1.0e36):
+    if not (wp.length_sq(v_new) <= ms * ms):  # NaN-safe; x stays finite while v does
         guard_check(tid, x_new, v_new, substep, guard)
     x_out[tid] = x_new
     v_out[tid] = v_new

@@ -180,7 +180,7 @@ class SolverSprings(_SpringSolverBase):
                         f.apply(m, state_in, fo)
                 self._call(seq, others)
             self._launch(
-                seq, K.step_semi_implicit_serial, m.particle_count,
+                seq, K.STEP_SERIAL[self.flags], m.particle_count,
                 [m.particle_mass, m.particle_inv_mass, m.particle_radius, m.force_params,
                  m.collider_params, self.guard.params, sp.up_offsets, sp.up_codes, sp.up_rest,
                  sp.group_kc, state_in.particle_x, state_in.particle_v,
