@@ -16,6 +16,7 @@ Rows (per size):
     (one CUDA graph on CUDA) vs the peer's ``WpIntegrator.simulate(dt, 16)`` on the same
     device. The peer returns the positions to the host every frame (its own benchmark's
     protocol); our frame ends with the divergence guard's 12-byte read, also a sync.
+    Both are timed in 3 alternating rounds, best median each (shared machines drift).
 """
 
 from __future__ import annotations
@@ -155,19 +156,32 @@ def bench_springs(b: Bench) -> None:
               baseline_timing=t_frame, particles_per_s=n / t_imp.median)
 
         if 32 <= dim <= 128 or b.smoke:
-            _peer_row(b, dim, t_frame, n)
+            _peer_row(b, dim, simu, n)
     if not b.smoke:
         for dim in [32]:
             model, _ = build_cloth(dim, b.device)
             simu = sim.Simulator(model, sim.make_solver("springs", model), fps=FPS,
                                  substeps=SUBSTEPS)
-            _peer_row(b, dim, b.time(simu.step_frame), model.particle_count)
+            _peer_row(b, dim, simu, model.particle_count)
 
 
-def _peer_row(b: Bench, dim: int, t_frame, n: int) -> None:
+def _interleaved(b: Bench, fns, rounds: int):
+    """Best median of each fn over ``rounds`` alternating rounds (a shared machine's load
+    drifts; alternating keeps it from favouring whichever ran in the quieter moment)."""
+    best = [None] * len(fns)
+    for _ in range(rounds):
+        for k, fn in enumerate(fns):
+            t = b.time(fn)
+            if best[k] is None or t.median < best[k].median:
+                best[k] = t
+    return best
+
+
+def _peer_row(b: Bench, dim: int, simu, n: int) -> None:
     Cloth, WpIntegrator = load_peer()
     peer = WpIntegrator(_peer_cloth(Cloth, dim), str(b.device))
-    t_peer = b.time(lambda: peer.simulate(1.0 / FPS, SUBSTEPS))
+    t_frame, t_peer = _interleaved(
+        b, [simu.step_frame, lambda: peer.simulate(1.0 / FPS, SUBSTEPS)], 1 if b.smoke else 3)
     b.add("frame (16 substeps) vs warp benchmark_cloth", n=f"{dim}^2", timing=t_frame,
           work=n * SUBSTEPS / 1e6, unit="M particle-steps/s",
           baseline="warp benchmark_cloth WpIntegrator", baseline_timing=t_peer)
