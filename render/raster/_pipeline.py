@@ -626,7 +626,7 @@ def fragment_color(
         v = -view_dir
     bx = wp.vec3(-1.0e30)  # barycentrics one sample right / below (texture derivatives)
     by = wp.vec3(-1.0e30)
-    if m.textured != 0:
+    if (m.textured & 2) != 0:  # trilinear, bump or normal map: uv derivatives
         bx, by = neighbour_bary(iw, s.sx[t], s.sy[t], e0, e1, e2, fl & FLAG_SWAP,
                                 s.bary[3 * t], s.bary[3 * t + 1], s.bary[3 * t + 2])
     return shade_textured(lights, m, s.tex, p, n, v, tri, b, bx, by, s.wpos, s.uv, s.mpos,

@@ -58,7 +58,7 @@ class SurfaceMaterial:
     blend_color: wp.vec4
     # mapping (render/raster/_texture.py fills these): texture ids into the frame's
     # Textures (-1 = none), reflectivity, bump scale, uv generation and transform
-    textured: int
+    textured: int  # bit 1: any texture; bit 2: needs uv derivatives
     tex_diffuse: int
     tex_height: int
     tex_normal: int

@@ -563,8 +563,13 @@ class TextureBinder:
                 raise ValueError(f"material {mat.name!r}: textures['environment'] must be a "
                                  f"render.textures.CubeMap, got {type(env).__name__}")
             s.tex_env = tex_id(env)
-            s.textured = int(s.tex_diffuse >= 0 or s.tex_height >= 0 or s.tex_normal >= 0
-                             or s.tex_env >= 0)
+            textured = s.tex_diffuse >= 0 or s.tex_height >= 0 or s.tex_normal >= 0 or \
+                s.tex_env >= 0
+            # bit 1: textured; bit 2: needs screen-space uv derivatives (mip level, tangents)
+            trilinear = s.tex_diffuse >= 0 and \
+                filter_code(tx["diffuse"].filter) == int(FILTER_TRILINEAR)
+            bump = s.tex_height >= 0 or s.tex_normal >= 0
+            s.textured = (1 if textured else 0) | (2 if (trilinear or bump) else 0)
         key = tuple(id(t) for t in images) + tuple(getattr(t, "version", 0) for t in images)
         if key != self._key or self.textures is None:
             self.textures = pack_textures(images, self.device)
