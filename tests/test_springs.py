@@ -93,11 +93,34 @@ def test_hanging_chain_equilibrium_semi_implicit():
     assert np.abs(x[-1][:, 0]).max() < 1e-6  # stays on its vertical line
 
 
+def exact_explicit_limit(model):
+    """2 / omega_max from the eigenvalues of M^-1/2 K M^-1/2 of the springs linearized at
+    the initial positions (free particles only): the true semi-implicit Euler limit of an
+    undamped system (NumPy oracle)."""
+    sp = sim.find_springs(model)
+    x = model.particle_x0.numpy().astype(np.float64)
+    w = model.particle_inv_mass.numpy().astype(np.float64)
+    n = len(x)
+    K = np.zeros((3 * n, 3 * n))
+    for (i, j), k, L in zip(sp.spring_indices, sp.stiffness, sp.rest_length):
+        d = x[j] - x[i]
+        l = np.linalg.norm(d)
+        u = d / l
+        blk = k * (np.outer(u, u) + max(0.0, 1 - L / l) * (np.eye(3) - np.outer(u, u)))
+        for a, b, sgn in ((i, i, 1), (j, j, 1), (i, j, -1), (j, i, -1)):
+            K[3 * a:3 * a + 3, 3 * b:3 * b + 3] += sgn * blk
+    free = np.repeat(w > 0, 3)
+    sw = np.sqrt(np.repeat(w, 3))[free]
+    lam = np.linalg.eigvalsh(sw[:, None] * K[np.ix_(free, free)] * sw[None, :]).max()
+    return 2.0 / math.sqrt(lam)
+
+
 def test_large_step_solver_past_explicit_limit():
     # a stiff chain: the step is 10x its explicit bound 2/omega_max
     n, mass, k = 8, 0.8, 2.0e4
     model, _ = hanging_chain(n, mass, k, c=0.0, drag=0.0)
-    bound = model.stable_dt()
+    bound = exact_explicit_limit(model)
+    assert model.stable_dt() <= bound * (1 + 1e-6)  # the guard's bound is conservative
     fps = 30.0
     dt = 10.0 * bound
     substeps = max(1, round(1.0 / (fps * dt)))
@@ -127,7 +150,8 @@ def test_large_step_solver_keeps_the_two_mass_period():
     sp.add([1], [2], stiffness=ks, rest_length=1.0)  # stretched by 0.2
     sp.add([0, 2], [1, 3], stiffness=kh)
     model = b.finalize("cpu")
-    dt = 10.0 * model.stable_dt()
+    dt = 10.0 * exact_explicit_limit(model)
+    assert model.stable_dt() <= dt / 10.0 * (1 + 1e-6)
     mu = (M + m) / 2
     period = 2 * math.pi * math.sqrt(mu / ks)
     assert period / dt > 40  # the soft mode is resolved, the stiff one is not
