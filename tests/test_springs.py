@@ -327,11 +327,13 @@ def test_energy_conserved_by_semi_implicit():
     assert err[-30:].max() < 1.2 * err[:30].max()
 
 
-def test_wave_standing_mode_period():
+@pytest.mark.parametrize("damping", [0.0, 0.4])
+def test_wave_standing_mode_period(damping):
     """A (1, 0) standing mode of the reflecting square: cos(pi (i + 1/2) / N) is an exact
-    eigenvector of the discrete Laplacian with eigenvalue (2 - 2 cos(pi / N)) / dx^2."""
+    eigenvector of the discrete Laplacian with eigenvalue (2 - 2 cos(pi / N)) / dx^2; with
+    damping gamma its amplitude decays as exp(-gamma t / 2)."""
     b = sim.ModelBuilder()
-    body = sim.add_wave_surface(b, size=(1.0, 1.0), resolution=17, speed=1.0, damping=0.0,
+    body = sim.add_wave_surface(b, size=(1.0, 1.0), resolution=17, speed=1.0, damping=damping,
                                 drop_rate=0.0)
     model = b.finalize("cpu")
     ctl = body.controller
@@ -346,8 +348,15 @@ def test_wave_standing_mode_period():
         s.step_frame()
         probe.append(s.state.particle_x.numpy()[0, 1])
     w = ctl.speed * math.sqrt(2 - 2 * math.cos(math.pi / N)) / dx
-    period = zero_crossing_period(np.arange(1, 601) / 60.0, np.asarray(probe))
-    assert period == pytest.approx(2 * math.pi / w, rel=1e-2)
+    probe = np.asarray(probe)
+    t = np.arange(1, 601) / 60.0
+    period = zero_crossing_period(t, probe)
+    assert period == pytest.approx(2 * math.pi / w * (1 + (damping / (2 * w)) ** 2) ** 0.5,
+                                   rel=1e-2)
+    a = np.abs(probe)
+    pk = np.flatnonzero((a[1:-1] > a[:-2]) & (a[1:-1] >= a[2:])) + 1
+    slope = np.polyfit(t[pk], np.log(a[pk]), 1)[0]  # the envelope: -gamma / 2
+    assert slope == pytest.approx(-damping / 2, rel=0.05, abs=0.005)
 
 
 def test_wave_drops_are_seeded_and_damped():
@@ -437,3 +446,20 @@ def test_core_integrators_with_springs(integrator):
                   integrator=integrator)
     t = np.arange(1, 301) / 200
     assert zero_crossing_period(t, d) == pytest.approx(2 * math.pi * math.sqrt(0.75 / k), rel=2e-3)
+
+
+def test_wave_moving_source_travels():
+    """The source circles the centre: after 1 s the largest heights sit near its position
+    (path radius 0.6 m, angle 1 rad)."""
+    b = sim.ModelBuilder()
+    body = sim.add_wave_surface(b, size=(2.0, 2.0), resolution=41, speed=1.0, damping=0.5,
+                                drop_rate=0.0, source_amplitude=20.0, source_frequency=3.0,
+                                source_path_radius=0.6, source_path_speed=1.0)
+    model = b.finalize("cpu")
+    s = sim.Simulator(model, fps=30, substeps=1)
+    s.run(30)  # t = 1 s: the source is at angle 1 rad
+    x = s.state.particle_x.numpy()
+    h = np.abs(x[:, 1])
+    top = x[np.argsort(h)[-10:]][:, [0, 2]].mean(0)
+    assert np.linalg.norm(top - 0.6 * np.array([math.cos(1.0), math.sin(1.0)])) < 0.3
+    assert h.max() > 1e-3
