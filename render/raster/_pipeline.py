@@ -474,7 +474,11 @@ def edge(xa: int, ya: int, xb: int, yb: int, px: wp.int64, py: wp.int64):
     so a pixel on an edge shared by two triangles belongs to exactly one of them."""
     dx = xb - xa
     dy = yb - ya
-    e = wp.int64(dx) * (py - wp.int64(ya)) - wp.int64(dy) * (px - wp.int64(xa))
+    # differences in 32 bits (|.| < 2^26 on a 16k x 8 sample grid), products widened to 64:
+    # one widening multiply each on CUDA instead of emulated 64 x 64 bit products
+    rx = int(px) - xa
+    ry = int(py) - ya
+    e = wp.int64(dx) * wp.int64(ry) - wp.int64(dy) * wp.int64(rx)
     if dy < 0 or (dy == 0 and dx > 0):  # left edge, or top edge (window y grows down)
         return e
     return e - wp.int64(1)
