@@ -43,7 +43,10 @@ class SelfRepulsion:
         m = np.zeros(n, np.int32)
         m[self.members] = 1
         self.member = wp.array(m, dtype=wp.int32, device=model.device)
-        self.grid = NeighborGrid(model.device)
+        # a hash table of ~8 cells per member (128^3 for >= 260k members): the build clears
+        # the whole table, so a small body must not pay for 2M cells
+        side = int(min(128, max(8, 2 ** math.ceil(math.log2(2.0 * max(1, self.members.size) ** (1 / 3))))))
+        self.grid = NeighborGrid(model.device, dims=(side, side, side))
         self.grid.reserve(n)
         w = model.particle_inv_mass.numpy()[self.members]
         self._w_max = float(w.max()) if w.size else 0.0
