@@ -164,7 +164,7 @@ class MaterialSection(Section):
     blend_color: RGBA = Field((0.0, 0.0, 0.0, 0.0), description="CONSTANT_COLOR / _ALPHA")
     premultiplied: bool = Field(False, description="emit (alpha rgb, alpha) fragments")
     depth_write: bool | None = Field(None, description="blended surfaces write depth")
-    texture: str | dict | None = Field(
+    texture: str | ProceduralTexture | None = Field(
         None, description="color texture: an image file (scene-relative) or a procedural one")
     texture_colorspace: Literal["srgb", "linear"] = "srgb"
     wrap: Wrap | tuple[Wrap, Wrap] = Field("repeat", description="wrap mode, or (s, t)")
@@ -176,11 +176,11 @@ class MaterialSection(Section):
         "uv", description="uv: the mesh's texture coordinates; else a two-part mapping")
     mapping_center: Vec3 = Field((0.0, 0.0, 0.0), description="model-space centre [m]")
     mapping_scale: float = Field(1.0, gt=0, description="planar/box/cylinder: uv per metre")
-    environment: str | dict | None = Field(
+    environment: str | EnvironmentSpec | None = Field(
         None, description="cube map: 'sky' (default gradient), a directory or pattern of "
                           "px/nx/py/ny/pz/nz images, or {sky = {...}} / {faces = [...]}")
     reflectivity: float = Field(0.0, ge=0, le=1, description="mix of the reflected color")
-    bump: str | dict | None = Field(
+    bump: str | ProceduralTexture | None = Field(
         None, description="height map (linear data) perturbing the normal")
     bump_scale: float = Field(1.0, description="height amplitude (tilt = atan(k dh/du))")
     normal_map: str | None = Field(None, description="tangent-space normal map (linear)")
@@ -194,12 +194,12 @@ class MaterialSection(Section):
             return (_factor(v[0]), _factor(v[1]))
         return v
 
-    @field_validator("texture", "bump")
+    @field_validator("texture", "bump", mode="before")
     @classmethod
     def _procedural(cls, v):
         return _sub_table(ProceduralTexture, v)
 
-    @field_validator("environment")
+    @field_validator("environment", mode="before")
     @classmethod
     def _environment(cls, v):
         return _sub_table(EnvironmentSpec, v)
