@@ -358,3 +358,27 @@ def test_texture_parameter_errors(tmp_path):
     with pytest.raises(ValueError, match="cannot read image"):
         (tmp_path / "junk.png").write_bytes(b"not a png")
         T.load_texture(tmp_path / "junk.png")
+
+
+@pytest.mark.gpu
+@pytest.mark.parametrize("filt", FILTERS)
+def test_sampler_cpu_and_cuda_agree(base_image, cuda_device, filt):
+    """The hand-written sampler gives the same values on both devices (no texture units)."""
+    rng = np.random.default_rng(7)
+    texs = [T.Texture(base_image, wrap_s=ws, wrap_t=wt, filter=filt, border=(0.9, 0.1, 0.4, 0.5))
+            for ws, wt in itertools.product(WRAPS, WRAPS)]
+    uv = _probe_points(8, 4, rng)
+    n = len(uv)
+    dx = (rng.normal(size=(n, 2)) * 0.2).astype(np.float32)
+    dy = (rng.normal(size=(n, 2)) * 0.2).astype(np.float32)
+    results = []
+    for dev in ("cpu", cuda_device):
+        packed = pack_textures(texs, dev)
+        a = [wp.array(x, dtype=wp.vec2, device=dev) for x in (uv, dx, dy)]
+        out = wp.zeros(n, dtype=wp.vec4, device=dev)
+        res = []
+        for k in range(len(texs)):
+            wp.launch(_sample_kernel, dim=n, inputs=[packed, k, *a], outputs=[out], device=dev)
+            res.append(out.numpy().copy())
+        results.append(np.stack(res))
+    np.testing.assert_allclose(results[1], results[0], atol=1e-6)
