@@ -406,11 +406,37 @@ def depth_sort_keys(
 
 
 # -- binning ----------------------------------------------------------------------------------
+@wp.func
+def tile_overlaps(sx: wp.vec3i, sy: wp.vec3i, b: wp.vec4i, tx: int, ty: int):
+    """False when no sample of tile (tx, ty) inside the bbox b can pass all three edge
+    functions: each edge is evaluated at the corner sample where it is largest (exact for
+    each edge alone, so a tile is never dropped wrongly; it may still hold no covered
+    sample). Halves the lists of large triangles, whose boxes are twice their area."""
+    x0 = wp.int64(wp.max(tx * TILE, b[0]) * SUBPIXEL + HALF_SUBPIXEL)
+    x1 = wp.int64(wp.min(tx * TILE + TILE - 1, b[2]) * SUBPIXEL + HALF_SUBPIXEL)
+    y0 = wp.int64(wp.max(ty * TILE, b[1]) * SUBPIXEL + HALF_SUBPIXEL)
+    y1 = wp.int64(wp.min(ty * TILE + TILE - 1, b[3]) * SUBPIXEL + HALF_SUBPIXEL)
+    ok = bool(True)
+    for k in range(3):
+        j = (k + 1) % 3
+        i = (k + 2) % 3  # edge j -> i is the one opposite vertex k
+        px, py = x0, y0
+        if sy[i] - sy[j] < 0:  # E grows with x
+            px = x1
+        if sx[i] - sx[j] > 0:  # E grows with y
+            py = y1
+        if edge(sx[j], sy[j], sx[i], sy[i], px, py) < wp.int64(0):
+            ok = False
+    return ok
+
+
 @wp.kernel
 def count_tiles(
     order: wp.array[wp.int32],
     bbox: wp.array[wp.vec4i],
     flags: wp.array[wp.int32],
+    sx: wp.array[wp.vec3i],
+    sy: wp.array[wp.vec3i],
     # Out:
     count_out: wp.array[wp.int32],
 ):
@@ -419,7 +445,11 @@ def count_tiles(
     cnt = int(0)
     if (flags[t] & FLAG_DEAD) == 0:
         b = bbox[t]
-        cnt = (b[2] / TILE - b[0] / TILE + 1) * (b[3] / TILE - b[1] / TILE + 1)
+        xs, ys = sx[t], sy[t]
+        for ty in range(b[1] / TILE, b[3] / TILE + 1):
+            for tx in range(b[0] / TILE, b[2] / TILE + 1):
+                if tile_overlaps(xs, ys, b, tx, ty):
+                    cnt += 1
     count_out[s] = cnt
 
 
@@ -428,6 +458,8 @@ def bin_triangles(
     order: wp.array[wp.int32],
     bbox: wp.array[wp.vec4i],
     flags: wp.array[wp.int32],
+    sx: wp.array[wp.vec3i],
+    sy: wp.array[wp.vec3i],
     counts: wp.array[wp.int32],
     offsets: wp.array[wp.int32],  # inclusive scan of counts
     tiles_x: int,
@@ -442,12 +474,14 @@ def bin_triangles(
         return
     t = order[s]
     b = bbox[t]
+    xs, ys = sx[t], sy[t]
     o = offsets[s] - cnt
     for ty in range(b[1] / TILE, b[3] / TILE + 1):
         for tx in range(b[0] / TILE, b[2] / TILE + 1):
-            tile_key_out[o] = ty * tiles_x + tx
-            tri_out[o] = t
-            o += 1
+            if tile_overlaps(xs, ys, b, tx, ty):
+                tile_key_out[o] = ty * tiles_x + tx
+                tri_out[o] = t
+                o += 1
 
 
 @wp.kernel

@@ -242,7 +242,7 @@ class TrianglePipeline:
             wp.launch(V.mark_small, dim=nc, inputs=[self.bbox, self.flags, int(self.small_area)],
                       outputs=[self.flags], device=dev)
         counts, offs = P.get("tile_counts", nc, wp.int32), P.get("tile_offsets", nc, wp.int32)
-        wp.launch(K.count_tiles, dim=nc, inputs=[order, self.bbox, self.flags],
+        wp.launch(K.count_tiles, dim=nc, inputs=[order, self.bbox, self.flags, self.sx, self.sy],
                   outputs=[counts], device=dev)
         wp.utils.array_scan(counts[:nc], offs[:nc], inclusive=True)
         npairs = int(offs[nc - 1:nc].numpy()[0])  # host read 2 of 2
@@ -257,7 +257,8 @@ class TrianglePipeline:
         tkeys = P.get("tile_keys", 2 * npairs, wp.int32)
         self.tile_tris = P.get("tile_tris", 2 * npairs, wp.int32)
         wp.launch(K.bin_triangles, dim=nc,
-                  inputs=[order, self.bbox, self.flags, counts, offs, self.tiles_x],
+                  inputs=[order, self.bbox, self.flags, self.sx, self.sy, counts, offs,
+                          self.tiles_x],
                   outputs=[tkeys, self.tile_tris], device=dev)
         bits = max(1, int(self.tile_count - 1).bit_length())
         wp.utils.radix_sort_pairs(tkeys, self.tile_tris, npairs, 0, bits)  # stable
