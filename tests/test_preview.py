@@ -56,7 +56,8 @@ def test_long_run_updates_in_place(demo_preview):
         assert v.points.__array_interface__["data"][0] == ptr  # same VTK memory
         assert v.poly.GetPoints().GetData() is vtk_data  # same vtkFloatArray
         # the VTK dataset shows exactly the simulator's positions of this frame
-        x = pv_.shot.simulator.state.particle_x.numpy()
+        grp = next(g for g in pv_.shot.visuals if getattr(g, "name", None) == "cloud")
+        x = pv_.shot.simulator.state.particle_x.numpy()[grp.start:grp.start + grp.count]
         assert np.array_equal(np.asarray(v.poly.points), x)
         if i in (0, 199):
             seen[i] = pv_.plotter.screenshot(return_img=True)  # really rendered
