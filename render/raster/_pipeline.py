@@ -16,9 +16,11 @@ from __future__ import annotations
 
 import warp as wp
 
-from ._fragment import SHADE_FLAT, SHADE_GOURAUD, blend
+from ._fragment import SHADE_FLAT, SHADE_GOURAUD, blend, shade_fragment
 from ._shading import Lights, SurfaceMaterial, shade
 from ._texture import Textures, neighbour_bary, shade_textured
+
+wp.set_module_options({"enable_backward": False})  # no gradients: half the compile time
 
 TILE = wp.constant(16)  # tile edge [samples]; a 16 x 16 tile is 8 warps of one tile list
 SUBPIXEL = wp.constant(256)  # 8 bits of sub-pixel precision, as GPUs snap vertices
@@ -662,6 +664,10 @@ def fragment_color(
     v = wp.normalize(eye - p)
     if ortho != 0:
         v = -view_dir
+    if m.textured == 0 and m.premultiplied == 0:
+        # the plain path without the call that passes the texture structs by value (the
+        # CPU compiler does not inline it): the same result as shade_textured gives
+        return shade_fragment(lights, m, p, n, v, wp.vec2(0.0), base, lit), m
     bx = wp.vec3(-1.0e30)  # barycentrics one sample right / below (texture derivatives)
     by = wp.vec3(-1.0e30)
     if (m.textured & 2) != 0:  # trilinear, bump or normal map: uv derivatives

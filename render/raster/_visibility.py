@@ -22,6 +22,8 @@ import warp as wp
 from ._pipeline import (FLAG_BLENDED, FLAG_DEAD, HALF_SUBPIXEL, SUBPIXEL, coverage,
                         tile_pixel)
 
+wp.set_module_options({"enable_backward": False})  # no gradients: half the compile time
+
 KEY_LESS = wp.constant(0)
 KEY_LEQUAL = wp.constant(1)
 KEY_LAST = wp.constant(2)

@@ -10,6 +10,8 @@ DEPTH_CLEAR = 1.0
 # visibility keys: (depth bits << 32) | primitive id; the smallest key is the nearest
 KEY_CLEAR = wp.constant(wp.int64(0x7FFFFFFFFFFFFFFF))
 
+wp.set_module_options({"enable_backward": False})  # no gradients: half the compile time
+
 
 @wp.kernel
 def clear_buffers(

@@ -24,6 +24,8 @@ import warp as wp
 
 from .framebuffer import KEY_CLEAR
 
+wp.set_module_options({"enable_backward": False})  # no gradients: half the compile time
+
 DEPTH_KEY_SCALE = wp.constant(1073741824.0)  # 30 bits, as the point stage
 CLIP_COHEN_SUTHERLAND = wp.constant(0)
 CLIP_LIANG_BARSKY = wp.constant(1)

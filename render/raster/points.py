@@ -19,6 +19,8 @@ import warp as wp
 from ._shading import Lights, SurfaceMaterial, shade
 from .framebuffer import KEY_CLEAR, Framebuffer
 
+wp.set_module_options({"enable_backward": False})  # no gradients: half the compile time
+
 
 # depth in [0, 1] quantized to 30 bits: finer than float32's resolution near the far plane
 DEPTH_KEY_SCALE = wp.constant(1073741824.0)

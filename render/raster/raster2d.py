@@ -25,6 +25,8 @@ import warp as wp
 __all__ = ["FillRule", "BlitMode", "inside", "polygon_mask", "scanline_fill", "flood_fill",
            "bitblt"]
 
+wp.set_module_options({"enable_backward": False})  # no gradients: half the compile time
+
 MAX_CROSSINGS = wp.constant(64)  # edges one scanline may cross (scanline_fill)
 vec64 = wp.types.vector(length=64, dtype=wp.float32)
 
