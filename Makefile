@@ -5,7 +5,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.kinema-installed
 # The suite must collect at least this many tests, so a broken collection cannot pass.
-MIN_TESTS ?= 30
+MIN_TESTS ?= 450
 
 .PHONY: demo test bench bench-smoke gpu clean
 
