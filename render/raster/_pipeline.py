@@ -409,27 +409,37 @@ def depth_sort_keys(
 
 # -- binning ----------------------------------------------------------------------------------
 @wp.func
-def tile_overlaps(sx: wp.vec3i, sy: wp.vec3i, b: wp.vec4i, tx: int, ty: int):
-    """False when no sample of tile (tx, ty) inside the bbox b can pass all three edge
-    functions: each edge is evaluated at the corner sample where it is largest (exact for
-    each edge alone, so a tile is never dropped wrongly; it may still hold no covered
-    sample). Halves the lists of large triangles, whose boxes are twice their area."""
-    x0 = wp.int64(wp.max(tx * TILE, b[0]) * SUBPIXEL + HALF_SUBPIXEL)
-    x1 = wp.int64(wp.min(tx * TILE + TILE - 1, b[2]) * SUBPIXEL + HALF_SUBPIXEL)
-    y0 = wp.int64(wp.max(ty * TILE, b[1]) * SUBPIXEL + HALF_SUBPIXEL)
-    y1 = wp.int64(wp.min(ty * TILE + TILE - 1, b[3]) * SUBPIXEL + HALF_SUBPIXEL)
-    ok = bool(True)
+def row_span(sx: wp.vec3i, sy: wp.vec3i, b: wp.vec4i, ty: int):
+    """Pixel columns [x0, x1] of tile row ty that the triangle can cover: the x extent of
+    the triangle within the row's band of sample centres is the union of its edges clipped
+    to the band (the part is convex). Widened by a pixel against rounding; x1 < x0: none."""
+    y_lo = wp.max(ty * TILE, b[1])
+    y_hi = wp.min(ty * TILE + TILE - 1, b[3])
+    band_lo = float(y_lo * SUBPIXEL + HALF_SUBPIXEL)
+    band_hi = float(y_hi * SUBPIXEL + HALF_SUBPIXEL)
+    xmin = float(1.0e30)
+    xmax = float(-1.0e30)
     for k in range(3):
         j = (k + 1) % 3
-        i = (k + 2) % 3  # edge j -> i is the one opposite vertex k
-        px, py = x0, y0
-        if sy[i] - sy[j] < 0:  # E grows with x
-            px = x1
-        if sx[i] - sx[j] > 0:  # E grows with y
-            py = y1
-        if edge(sx[j], sy[j], sx[i], sy[i], px, py) < wp.int64(0):
-            ok = False
-    return ok
+        xa, ya = float(sx[k]), float(sy[k])
+        xb, yb = float(sx[j]), float(sy[j])
+        if wp.max(ya, yb) >= band_lo and wp.min(ya, yb) <= band_hi:
+            if ya == yb:
+                xmin = wp.min(xmin, wp.min(xa, xb))
+                xmax = wp.max(xmax, wp.max(xa, xb))
+            else:
+                t0 = wp.clamp((band_lo - ya) / (yb - ya), 0.0, 1.0)
+                t1 = wp.clamp((band_hi - ya) / (yb - ya), 0.0, 1.0)
+                x0 = xa + (xb - xa) * t0
+                x1 = xa + (xb - xa) * t1
+                xmin = wp.min(xmin, wp.min(x0, x1))
+                xmax = wp.max(xmax, wp.max(x0, x1))
+    p0 = b[0]
+    p1 = b[0] - 1
+    if xmax >= xmin:
+        p0 = wp.max(int(wp.floor((xmin - float(HALF_SUBPIXEL)) / float(SUBPIXEL))) - 1, b[0])
+        p1 = wp.min(int(wp.ceil((xmax - float(HALF_SUBPIXEL)) / float(SUBPIXEL))) + 1, b[2])
+    return p0, p1
 
 
 @wp.kernel
@@ -442,6 +452,8 @@ def count_tiles(
     # Out:
     count_out: wp.array[wp.int32],
 ):
+    """Tiles each triangle is binned to: per tile row, the span its edges reach (a loop
+    over rows, not tiles, so one large triangle is not one long serial thread)."""
     s = wp.tid()
     t = order[s]
     cnt = int(0)
@@ -449,9 +461,9 @@ def count_tiles(
         b = bbox[t]
         xs, ys = sx[t], sy[t]
         for ty in range(b[1] / TILE, b[3] / TILE + 1):
-            for tx in range(b[0] / TILE, b[2] / TILE + 1):
-                if tile_overlaps(xs, ys, b, tx, ty):
-                    cnt += 1
+            p0, p1 = row_span(xs, ys, b, ty)
+            if p1 >= p0:
+                cnt += p1 / TILE - p0 / TILE + 1
     count_out[s] = cnt
 
 
@@ -479,8 +491,9 @@ def bin_triangles(
     xs, ys = sx[t], sy[t]
     o = offsets[s] - cnt
     for ty in range(b[1] / TILE, b[3] / TILE + 1):
-        for tx in range(b[0] / TILE, b[2] / TILE + 1):
-            if tile_overlaps(xs, ys, b, tx, ty):
+        p0, p1 = row_span(xs, ys, b, ty)
+        if p1 >= p0:
+            for tx in range(p0 / TILE, p1 / TILE + 1):
                 tile_key_out[o] = ty * tiles_x + tx
                 tri_out[o] = t
                 o += 1
