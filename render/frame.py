@@ -132,8 +132,9 @@ class MeshDrawable:
         tangents: Tangents ``wp.array(vec3)`` or None (bump mapping).
         colors: Per-vertex RGB ``wp.array(vec3)`` or None (material color only).
         world: 4x4 model-to-world matrix (NumPy float32).
-        instances: ``wp.array(mat44)`` of per-instance world matrices (times ``world``) or
-            None for a single instance.
+        instances: ``wp.array(mat44)`` of per-instance world matrices or None for a single
+            instance; every frontend composes ``p_world = instances[i] @ world @ p`` (``world``
+            is the prototype's model transform, applied first).
         material: Material name.
         node: Name of the scene-graph node this mesh belongs to (USD hierarchy), or None.
         deforming: True when points change every frame (cloth); USD time-samples them.

@@ -282,6 +282,60 @@ def test_meshes_round_trip(written):
     assert len(UsdGeom.Mesh(proto).GetPointsAttr().Get()) == 8
 
 
+def _trs(t, q, s):
+    x, y, z, w = np.asarray(q, float) / np.linalg.norm(q)
+    m = np.eye(4)
+    m[:3, :3] = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                          [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                          [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    m[:3, :3] = m[:3, :3] @ np.diag(s)
+    m[:3, 3] = t
+    return m
+
+
+def test_instanced_mesh_world_is_the_prototype_transform(tmp_path):
+    """p_world = instance @ world @ p (the rasterizer / GL / preview convention): USD's
+    instance transform times the prototype's own xform must equal instance @ world, with
+    world != I (rotated, non-uniformly scaled, translated, animated) and the instancer prim
+    itself at the identity."""
+    inst = np.stack([_trs((3, 0, 1), quat_axis_angle((0, 1, 0), 0.7), (1, 1, 1)),
+                     _trs((-1, 2, 0), quat_axis_angle((1, 1, 0), -1.1), (0.5, 2.0, 1.5)),
+                     _trs((0, 0, 0), (0, 0, 0, 1), (2, 2, 2))])
+    worlds = [_trs((0.5, -0.2, 4.0), quat_axis_angle((0, 0, 1), 0.9), (1.0, 0.25, 3.0)),
+              _trs((1.5, 0.3, -2.0), quat_axis_angle((1, 0, 2), -0.4), (2.0, 1.0, 0.5))]
+    rocks = box_mesh("rocks", instances=inst)
+    path = tmp_path / "rocks.usdc"
+    w = UsdWriter(path, fps=24)
+    for i, world in enumerate(worlds):
+        rocks.world = world.astype(np.float32)
+        w.write(make_frame(i, meshes=[rocks]))
+    w.close()
+    stage = Usd.Stage.Open(str(path))
+    assert validate(stage).errors == []
+    pi = UsdGeom.PointInstancer(stage.GetPrimAtPath("/World/rocks"))
+    proto = stage.GetPrimAtPath(pi.GetPrototypesRel().GetTargets()[0])
+    p_model = np.c_[box_mesh().points.numpy(), np.ones(8)].T  # (4, 8) homogeneous
+    cache = UsdGeom.XformCache()
+    for i, world in enumerate(worlds):
+        tc = Usd.TimeCode(i)
+        cache.SetTime(tc)
+        np.testing.assert_allclose(np_matrix(cache.GetLocalToWorldTransform(pi.GetPrim())),
+                                   np.eye(4), atol=1e-12)
+        xf = pi.ComputeInstanceTransformsAtTime(tc, tc, UsdGeom.PointInstancer.ExcludeProtoXform)
+        instance = np.array([np_matrix(x) for x in xf])
+        proto_xf = np_matrix(UsdGeom.Xformable(proto).GetLocalTransformation(tc))
+        np.testing.assert_allclose(proto_xf, world.astype(np.float32), atol=1e-6)
+        expect = inst @ world.astype(np.float32)  # quath orientations: ~1e-3 relative
+        np.testing.assert_allclose(instance @ proto_xf, expect, atol=5e-3 * np.abs(expect).max())
+        # USD's own composition (prototype xform included) agrees, and so do the vertices
+        full = np.array([np_matrix(x) for x in pi.ComputeInstanceTransformsAtTime(tc, tc)])
+        np.testing.assert_allclose(full, instance @ proto_xf, atol=1e-9)
+        np.testing.assert_allclose(full @ p_model, expect @ p_model,
+                                   atol=5e-3 * np.abs(expect @ p_model).max())
+        # ... and differ from the other order, so the test can tell them apart
+        assert np.abs(world @ inst @ p_model - expect @ p_model).max() > 0.5
+
+
 # -- hierarchy ----------------------------------------------------------------------------
 def test_hierarchy_world_transforms_and_wheel_instances(written):
     path, rec = written

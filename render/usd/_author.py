@@ -436,7 +436,13 @@ class StageAuthor:
             mesh = UsdGeom.Mesh(self.stage.GetPrimAtPath(f"{path}/Prototypes/mesh"))
             if "points" in a:
                 self._mesh_geometry(mesh, a, tc, first, double_sided, material)
-            self._xform_op(inst, a["world"], t)
+            # Kinema composes p_world = instance @ world @ p (world is the prototype's model
+            # transform, as in the rasterizer, GL and preview). USD applies a prototype root's
+            # own xform before the instance transform, so ``world`` goes on the prototype
+            # mesh and the instancer itself keeps the identity.
+            self._xform_op(mesh, a["world"], t)
+            if inst.GetOrderedXformOps():  # (a file resumed from an older writer)
+                self._xform_op(inst, np.eye(4), t)
             m = a["instances"]
             pos, q, s = C.decompose(m)
             n = len(m)
