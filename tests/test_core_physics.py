@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import warp as wp
 
 import sim
 
@@ -130,6 +131,42 @@ def test_kinematic_particle_is_not_affected_by_forces():
     b.add_drag(linear=1.0)
     s = _simulate(b, "semi_implicit_euler", fps=10, substeps=2, frames=10)
     np.testing.assert_allclose(s.state.particle_x.numpy()[0], [1.0, 1.0, 0.0], atol=1e-6)
+
+
+@wp.kernel
+def _driven(time: wp.array[wp.float64], a0: float, omega: float, mass: wp.array[float],
+            forces: wp.array[wp.vec3]):
+    i = wp.tid()
+    t = float(time[0])
+    forces[i] = forces[i] + wp.vec3(mass[i] * a0 * wp.cos(omega * t), 0.0, 0.0)
+
+
+class DrivenForce:
+    """f = m a0 cos(omega t) along x: a force that depends on time only."""
+
+    velocity_dependent = False
+
+    def finalize(self, model):
+        pass
+
+    def apply(self, model, state, forces):
+        wp.launch(_driven, dim=model.particle_count,
+                  inputs=[state.time, 2.0, 3.0, model.particle_mass], outputs=[forces],
+                  device=model.device)
+
+
+def test_rk4_fourth_order_for_time_dependent_force():
+    # each RK4 stage must see its own time (t, t + h/2, t + h); with the step's start time
+    # everywhere it would fall to first order
+    errs = []
+    for substeps in (1, 2, 4):
+        b = sim.ModelBuilder(gravity=(0.0, 0.0, 0.0))
+        b.add_particle((0.0, 0.0, 0.0), mass=1.0)
+        b.add_force(DrivenForce())
+        s = _simulate(b, "rk4", fps=2, substeps=substeps, frames=2)
+        errs.append(abs(s.state.particle_v.numpy()[0, 0] - 2.0 * np.sin(3.0 * s.time) / 3.0))
+    rates = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    np.testing.assert_allclose(rates, 4.0, atol=0.4, err_msg=str(errs))
 
 
 # -- convergence orders --------------------------------------------------------------------

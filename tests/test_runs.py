@@ -15,26 +15,29 @@ from render.runner import RunOptions, run_shot
 
 
 @wp.kernel
-def _poison_after(time: wp.array[wp.float64], t_bad: float, forces: wp.array[wp.vec3]):
+def _poison_after(
+    time: wp.array[wp.float64], t_bad: float, index: int, forces: wp.array[wp.vec3]
+):
     i = wp.tid()
-    if i == 3 and time[0] >= wp.float64(t_bad):
+    if i == index and time[0] >= wp.float64(t_bad):
         forces[i] = wp.vec3(wp.nan, 0.0, 0.0)
 
 
 class PoisonForce:
-    """Writes a NaN force into particle 3 from simulated time t_bad on (a deliberate bug)."""
+    """Writes a NaN force into one particle from simulated time t_bad on (a deliberate bug)."""
 
     velocity_dependent = False
 
-    def __init__(self, t_bad):
-        self.t_bad = t_bad
+    def __init__(self, t_bad, index=3):
+        self.t_bad, self.index = t_bad, index
 
     def finalize(self, model):
         pass
 
     def apply(self, model, state, forces):
-        wp.launch(_poison_after, dim=model.particle_count, inputs=[state.time, self.t_bad],
-                  outputs=[forces], device=model.device)
+        wp.launch(_poison_after, dim=model.particle_count,
+                  inputs=[state.time, self.t_bad, self.index], outputs=[forces],
+                  device=model.device)
 
 
 def test_divergence_guard_names_frame_and_substep_of_injected_nan():
@@ -51,7 +54,22 @@ def test_divergence_guard_names_frame_and_substep_of_injected_nan():
     e = exc.value
     assert (e.frame, e.substep, e.particle) == (3, 2, 3)
     assert "frame 3, substep 2" in str(e) and "NaN" in str(e)
-    assert s.frame == 2  # the last good frame
+    assert s.frame == 2  # frames completed; the state holds the failed frame's result
+    assert s.state.time_value() == pytest.approx(3 * s.frame_dt)
+    assert not np.all(np.isfinite(s.state.particle_x.numpy()[3]))
+
+
+def test_divergence_guard_reports_the_first_event_not_the_lowest_index():
+    fps, substeps = 10, 4
+    dt = 1.0 / (fps * substeps)
+    b = sim.ModelBuilder()
+    b.add_particles(np.random.default_rng(1).random((8, 3)), masses=1.0)
+    b.add_force(PoisonForce(t_bad=1 * dt - 1e-6, index=6))  # substep 1 of frame 1
+    b.add_force(PoisonForce(t_bad=3 * dt - 1e-6, index=1))  # substep 3, lower index
+    model = b.finalize("cpu")
+    with pytest.raises(sim.SimulationDiverged) as exc:
+        sim.Simulator(model, fps=fps, substeps=substeps).run(3)
+    assert (exc.value.frame, exc.value.substep, exc.value.particle) == (1, 1, 6)
 
 
 def test_divergence_guard_quotes_stability_bound_and_stays_quiet_when_stable():

@@ -8,8 +8,9 @@ The divergence guard is folded into the same pass and costs a write only when it
 
 import warp as wp
 
-# The guard's "no problem seen" sentinel for the min-reductions.
-GUARD_CLEAR = 2147483647
+# The guard keeps the smallest key (substep << 34 | particle << 2 | kind) of every bad
+# particle, so substep, particle and kind always come from the same (first) event.
+GUARD_CLEAR = 0x7FFFFFFFFFFFFFFF
 GUARD_NAN = 1
 GUARD_SPEED = 2
 
@@ -49,7 +50,7 @@ class ColliderParams:
 class GuardParams:
     """Divergence guard: flags the first substep in a frame where a particle goes bad."""
 
-    flags: wp.array[wp.int32]  # [min substep, min particle, kind bits]
+    flags: wp.array[wp.int64]  # [min key]; key = substep << 34 | particle << 2 | kind
     max_speed: float  # [m/s]
 
 
@@ -152,9 +153,19 @@ def guard_check(tid: int, x: wp.vec3, v: wp.vec3, substep: int, guard: GuardPara
     elif wp.length_sq(v) > guard.max_speed * guard.max_speed:
         bad = GUARD_SPEED
     if bad != 0:
-        wp.atomic_min(guard.flags, 0, substep)
-        wp.atomic_min(guard.flags, 1, tid)
-        wp.atomic_or(guard.flags, 2, bad)
+        key = (wp.int64(substep) << wp.int64(34)) | (wp.int64(tid) << wp.int64(2)) | wp.int64(bad)
+        wp.atomic_min(guard.flags, 0, key)
+
+
+@wp.func
+def finish_particle(
+    tid: int, x: wp.vec3, v: wp.vec3, radius: float, colliders: ColliderParams,
+    guard: GuardParams, substep: int,
+):
+    """The common epilogue of every integrator: colliders, then the divergence guard."""
+    xo, vo = collide(x, v, radius, colliders)
+    guard_check(tid, xo, vo, substep, guard)
+    return xo, vo
 
 
 @wp.func
@@ -217,8 +228,7 @@ def integrate_euler(
     x_new = x + v * dt
     if semi_implicit != 0:
         x_new = x + v_new * dt
-    x_new, v_new = collide(x_new, v_new, radius[tid], colliders)
-    guard_check(tid, x_new, v_new, substep, guard)
+    x_new, v_new = finish_particle(tid, x_new, v_new, radius[tid], colliders, guard, substep)
     x_out[tid] = x_new
     v_out[tid] = v_new
 
@@ -279,8 +289,7 @@ def verlet_kick(
         return
     vh = v[tid]
     v_new = vh + total_accel(tid, vh, mass[tid], w, f, params) * (0.5 * dt)
-    x_new, v_new = collide(x[tid], v_new, radius[tid], colliders)
-    guard_check(tid, x_new, v_new, substep, guard)
+    x_new, v_new = finish_particle(tid, x[tid], v_new, radius[tid], colliders, guard, substep)
     x[tid] = x_new
     v[tid] = v_new
 
@@ -299,6 +308,7 @@ def rk4_stage(
     # Base state:
     x0: wp.array[wp.vec3],
     v0: wp.array[wp.vec3],
+    time0: wp.array[wp.float64],
     weight: float,  # 1/6 or 2/6: this stage's share of the final sum
     next_scale: float,  # dt/2, dt/2, dt, 0: offset of the next stage's input
     dt: float,
@@ -308,9 +318,14 @@ def rk4_stage(
     v_acc: wp.array[wp.vec3],
     x_next: wp.array[wp.vec3],
     v_next: wp.array[wp.vec3],
+    time_next: wp.array[wp.float64],
 ):
-    """One RK4 stage: k = (v_s, a(x_s, v_s)); acc += weight*dt*k; next = base + scale*k."""
+    """One RK4 stage: k = (v_s, a(x_s, v_s)); acc += weight*dt*k; next = base + scale*k.
+
+    The next stage's time is t0 + scale, so time-dependent forces see t + h/2 and t + h."""
     tid = wp.tid()
+    if tid == 0:
+        time_next[0] = time0[0] + wp.float64(next_scale)
     w = inv_mass[tid]
     kx = vs[tid]
     kv = wp.vec3(0.0)
@@ -358,8 +373,7 @@ def rk4_finish(
     x_new = x0[tid] + x_acc[tid]
     v_new = v0[tid] + v_acc[tid]
     if inv_mass[tid] != 0.0:
-        x_new, v_new = collide(x_new, v_new, radius[tid], colliders)
-        guard_check(tid, x_new, v_new, substep, guard)
+        x_new, v_new = finish_particle(tid, x_new, v_new, radius[tid], colliders, guard, substep)
     x_out[tid] = x_new
     v_out[tid] = v_new
 

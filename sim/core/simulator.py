@@ -34,10 +34,8 @@ class SimulationDiverged(RuntimeError):
 
 
 @wp.kernel
-def _guard_reset(flags: wp.array[wp.int32]):
-    flags[0] = 2147483647
-    flags[1] = 2147483647
-    flags[2] = 0
+def _guard_reset(flags: wp.array[wp.int64]):
+    flags[0] = wp.int64(0x7FFFFFFFFFFFFFFF)
 
 
 @wp.kernel

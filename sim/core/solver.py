@@ -45,21 +45,23 @@ class DivergenceGuard:
     ``max_speed``; read once per frame by the Simulator (one tiny copy, no per-substep sync)."""
 
     def __init__(self, model: Model) -> None:
-        self.flags = wp.zeros(3, dtype=wp.int32, device=model.device)
+        self.flags = wp.zeros(1, dtype=wp.int64, device=model.device)
         self.params = K.GuardParams()
         self.params.flags = self.flags
         self.params.max_speed = float(model.max_speed)
         self.reset()
 
     def reset(self) -> None:
-        self.flags.assign(np.array([K.GUARD_CLEAR, K.GUARD_CLEAR, 0], np.int32))
+        self.flags.assign(np.array([K.GUARD_CLEAR], np.int64))
 
     def read(self) -> tuple[int, int, str] | None:
-        """(substep, particle, kind) of the first problem since the last reset, or None."""
-        sub, part, kind = (int(v) for v in self.flags.numpy())
-        if kind == 0:
+        """(substep, particle, kind) of the first problem since the last reset, or None:
+        the lowest substep, and within it the lowest particle index."""
+        key = int(self.flags.numpy()[0])
+        if key == K.GUARD_CLEAR:
             return None
-        what = "NaN/Inf" if kind & K.GUARD_NAN else f"speed above max_speed"
+        sub, part, kind = key >> 34, (key >> 2) & 0xFFFFFFFF, key & 3
+        what = "NaN/Inf" if kind == K.GUARD_NAN else "speed above max_speed"
         return sub, part, what
 
 
@@ -110,7 +112,7 @@ class SolverParticles(Solver):
                 s.particle_f = wp.zeros(n, dtype=wp.vec3, device=model.device)
                 s.particle_alive = None  # stages read the base state's flags
                 s.particle_color = None
-                s.time = None
+                s.time = wp.zeros(1, dtype=wp.float64, device=model.device)
                 self._rk.append(s)
             self._acc_x = wp.zeros(n, dtype=wp.vec3, device=model.device)
             self._acc_v = wp.zeros(n, dtype=wp.vec3, device=model.device)
@@ -177,17 +179,14 @@ class SolverParticles(Solver):
         stages = ((s_in, a, 1.0 / 6.0, 0.5 * dt), (a, b, 2.0 / 6.0, 0.5 * dt),
                   (b, a, 2.0 / 6.0, dt), (a, b, 1.0 / 6.0, 0.0))
         for k, (src, dst, weight, scale) in enumerate(stages):
-            if src is s_in:
-                self.eval_forces(s_in)
-            else:
-                src.time = s_in.time
-                self.eval_forces(src)
+            self.eval_forces(src)
             wp.launch(
                 K.rk4_stage, dim=n,
                 inputs=[m.particle_mass, m.particle_inv_mass, m.force_params, src.particle_x,
                         src.particle_v, src.particle_f, s_in.particle_alive, s_in.particle_x,
-                        s_in.particle_v, weight, scale, float(dt), 1 if k == 0 else 0],
-                outputs=[self._acc_x, self._acc_v, dst.particle_x, dst.particle_v],
+                        s_in.particle_v, s_in.time, weight, scale, float(dt),
+                        1 if k == 0 else 0],
+                outputs=[self._acc_x, self._acc_v, dst.particle_x, dst.particle_v, dst.time],
                 device=m.device,
             )
         wp.launch(
