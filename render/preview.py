@@ -369,9 +369,12 @@ class Preview:
                 a.prop.style = "wireframe" if self.wireframe else "surface"
 
     def screenshot(self) -> Path:
-        self.out_dir.mkdir(parents=True, exist_ok=True)
+        """Write the view as ``<out_dir>/<scene>_NNNN.png`` (atomically: temp file, rename)."""
+        from .io import atomic_path
+
         path = self.out_dir / f"{self.shot.name}_{self.screenshots:04d}.png"
-        self.plotter.screenshot(str(path))
+        with atomic_path(path) as tmp:
+            self.plotter.screenshot(str(tmp))
         self.screenshots += 1
         return path
 
@@ -423,22 +426,30 @@ class Preview:
         return stats
 
     def record(self, path: str | Path, frames: int) -> PreviewStats:
-        """Write ``frames`` frames to a GIF or MP4 (by the suffix of ``path``)."""
+        """Write ``frames`` frames to a GIF or MP4 (by the suffix of ``path``).
+
+        The video is written to a temporary file beside ``path`` and renamed onto it once
+        complete: an interrupted or failed recording leaves no (partial) file at ``path``.
+        """
+        from .io import atomic_path
+
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        if path.suffix.lower() == ".gif":
-            self.plotter.open_gif(str(path), fps=max(int(round(self.shot.fps)), 1))
-        elif path.suffix.lower() == ".mp4":
-            self.plotter.open_movie(str(path), framerate=max(int(round(self.shot.fps)), 1))
-        else:
+        suffix = path.suffix.lower()
+        if suffix not in (".gif", ".mp4"):
             raise ValueError(f"preview output must end in .gif or .mp4, got '{path.name}'")
-        try:
-            return self.run(frames, writer=self.plotter.write_frame)
-        finally:
-            mw = getattr(self.plotter, "mwriter", None)
-            if mw is not None:
-                mw.close()
-                self.plotter.mwriter = None
+        rate = max(int(round(self.shot.fps)), 1)
+        with atomic_path(path, suffix=suffix) as tmp:
+            if suffix == ".gif":
+                self.plotter.open_gif(str(tmp), fps=rate)
+            else:
+                self.plotter.open_movie(str(tmp), framerate=rate)
+            try:
+                return self.run(frames, writer=self.plotter.write_frame)
+            finally:
+                mw = getattr(self.plotter, "mwriter", None)
+                if mw is not None:
+                    self.plotter.mwriter = None
+                    mw.close()
 
     def close(self) -> None:
         self.plotter.close()

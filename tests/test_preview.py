@@ -163,3 +163,64 @@ def test_bad_output_suffix_is_a_clear_error(demo_preview, tmp_path):
         demo_preview.record(tmp_path / "x.avi", frames=1)
     with pytest.raises(ValueError, match="point_style"):
         Preview(demo_preview.shot, off_screen=True, point_style="cubes")
+
+
+def _leftovers(folder):
+    return sorted(p.name for p in folder.iterdir() if p.name.startswith(".tmp-"))
+
+
+@pytest.mark.parametrize("suffix", [".gif", ".mp4"])
+def test_recording_is_atomic(tmp_path, suffix):
+    """A recording that fails part-way leaves no file (an existing one keeps its bytes) and
+    no temporary file; a complete one appears at once under its name."""
+    import imageio.v3 as iio
+
+    out = tmp_path / f"ball{suffix}"
+    out.write_bytes(b"previous take")
+    p = Preview(_MeshShot(), off_screen=True, window_size=(64, 48))
+    try:
+        step = p.step
+        calls = []
+
+        def failing_step():
+            calls.append(1)
+            if len(calls) == 2:
+                raise RuntimeError("simulation blew up")
+            step()
+
+        p.step = failing_step
+        with pytest.raises(RuntimeError, match="blew up"):
+            p.record(out, frames=4)
+        assert out.read_bytes() == b"previous take"
+        assert _leftovers(tmp_path) == []
+        p.step = step
+        stats = p.record(out, frames=3)
+    finally:
+        p.close()
+    assert stats.frames == 3 and _leftovers(tmp_path) == []
+    frames = iio.imread(out, index=None)
+    assert frames.shape[0] == 3 and frames.std() > 0
+
+
+def test_screenshot_is_atomic(tmp_path):
+    p = Preview(_MeshShot(), off_screen=True, window_size=(64, 48), out_dir=tmp_path)
+    try:
+        p.plotter.render()
+        real = p.plotter.screenshot
+
+        def half_written(filename=None, **kw):
+            real(filename, **kw)  # the bytes land (in the temp file) ...
+            raise OSError("disk full")  # ... then the write fails
+
+        p.plotter.screenshot = half_written
+        with pytest.raises(OSError, match="disk full"):
+            p.screenshot()
+        assert list(tmp_path.iterdir()) == []  # neither the PNG nor a temp file
+        p.plotter.screenshot = real
+        path = p.screenshot()
+    finally:
+        p.close()
+    assert path == tmp_path / "meshshot_0000.png" and _leftovers(tmp_path) == []
+    import imageio.v3 as iio
+
+    assert iio.imread(path).shape[:2] == (48, 64)
