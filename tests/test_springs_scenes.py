@@ -66,6 +66,42 @@ def test_spring_solver_needs_a_spring_solver():
         render.load("scenes/cloth_drape.toml", overrides=["sim.solver=particles"], device="cpu")
 
 
+@pytest.mark.parametrize("scene, overrides, key", [
+    ("cloth_drape", ["sim.integrator=rk4"], "sim.integrator"),
+    ("cloth_drape", ["spring_solver.auto_substeps=true"], "spring_solver.auto_substeps"),
+    ("flag", ["spring_solver.cg_iterations=12"], "spring_solver.cg_iterations"),
+    ("flag", ["sim.integrator=rk4"], "spring_solver.auto_substeps"),
+    # no [spring_solver] section: the check still runs
+    ("pond_waves", ["sim.solver=springs_implicit", "sim.integrator=velocity_verlet"],
+     "sim.integrator"),
+])
+def test_solver_options_the_solver_ignores_are_errors(scene, overrides, key):
+    with pytest.raises(render.SceneError) as exc:
+        render.load(f"scenes/{scene}.toml", overrides=SCENES[scene] + overrides, device="cpu")
+    assert key in str(exc.value)
+
+
+def test_solver_factories_reject_unknown_options():
+    import sim
+
+    b = sim.ModelBuilder()
+    b.add_particles([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]], masses=1.0)
+    sim.springs_of(b).add([0], [1], stiffness=10.0)
+    model = b.finalize("cpu")
+    with pytest.raises(ValueError, match="sim.integrator"):
+        sim.make_solver("springs_implicit", model, integrator="rk4")
+    with pytest.raises(ValueError, match="cg_iterations"):
+        sim.make_solver("springs", model, cg_iterations=10)
+    with pytest.raises(ValueError, match="auto_substeps"):
+        sim.make_solver("springs", model, integrator="rk4", auto_substeps=True)
+    with pytest.raises(ValueError, match="sim.integrator"):
+        sim.make_solver("springs", model, integrator="leapfrog4")
+    # what the loader passes by default still builds both
+    assert sim.make_solver("springs", model, integrator="semi_implicit_euler",
+                           auto_substeps=False).integrator.name == "SEMI_IMPLICIT_EULER"
+    assert sim.make_solver("springs_implicit", model, cg_iterations=5).cg_iterations == 5
+
+
 def test_flag_auto_substeps_keep_it_stable(run_scene):
     shot = run_scene("scenes/flag.toml", frames=2, overrides=SCENES["flag"])
     solver = shot.simulator.solver

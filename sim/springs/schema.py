@@ -14,6 +14,7 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import Field, field_validator
 
+from ..core.schema import SimSection
 from ..schema import BuildContext, BuildError, Section, register_section
 from .aero import add_cloth_air
 from .builders import (
@@ -30,6 +31,7 @@ from .waves import add_wave_surface
 
 Vec3 = tuple[float, float, float]
 Color = Annotated[tuple[float, float, float], Field(description="linear RGB in [0, 1]")]
+_DEFAULT_INTEGRATOR = SimSection.model_fields["integrator"].default
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
 
@@ -320,13 +322,37 @@ def _build_repulsion(r: SelfRepulsionSection | None, ctx: BuildContext) -> None:
 
 
 def _build_solver(s: SpringSolverSection | None, ctx: BuildContext) -> None:
+    """Pass each spring solver only the options it takes (runs for every scene: also checks
+    ``[sim] integrator`` against ``solver = "springs_implicit"``)."""
+    sim_cfg = getattr(ctx.scene, "sim", None)
+    solver = sim_cfg.solver if sim_cfg is not None else ""
+    integrator = ctx.solver_options.get("integrator", _DEFAULT_INTEGRATOR)
+    if solver == "springs_implicit":
+        # the [sim] default is always passed; a chosen integrator would be ignored
+        ctx.solver_options.pop("integrator", None)
+        if integrator != _DEFAULT_INTEGRATOR:
+            raise BuildError("sim.integrator", "solver \"springs_implicit\" is its own "
+                             "integrator (backward Euler); the core integrators run with "
+                             "solver \"springs\" or \"particles\"", integrator)
     if s is None:
         return
-    solver = ctx.scene.sim.solver if getattr(ctx.scene, "sim", None) is not None else ""
     if not solver.startswith("springs"):
         raise BuildError("spring_solver", "[spring_solver] needs [sim] solver = \"springs\" or "
                          "\"springs_implicit\"", solver)
-    ctx.solver_options["cg_iterations"] = s.cg_iterations
+    if solver == "springs_implicit":
+        if s.auto_substeps:
+            raise BuildError("spring_solver.auto_substeps", "auto_substeps applies to solver "
+                             "\"springs\" (springs_implicit is stable at any step)", True)
+        ctx.solver_options["cg_iterations"] = s.cg_iterations
+        return
+    if s.cg_iterations != SpringSolverSection.model_fields["cg_iterations"].default:
+        raise BuildError("spring_solver.cg_iterations", "cg_iterations applies to solver "
+                         "\"springs_implicit\" (solver \"springs\" has no linear solve)",
+                         s.cg_iterations)
+    if s.auto_substeps and integrator != _DEFAULT_INTEGRATOR:
+        raise BuildError("spring_solver.auto_substeps", "auto_substeps splits the fused "
+                         "semi-implicit Euler step only; with sim.integrator = "
+                         f"\"{integrator}\" set [sim] substeps instead", True)
     ctx.solver_options["auto_substeps"] = s.auto_substeps
 
 

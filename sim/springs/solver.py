@@ -102,11 +102,19 @@ class SolverSprings(_SpringSolverBase):
     """
 
     def __init__(self, model, *, integrator: Integrator | str = Integrator.SEMI_IMPLICIT_EULER,
-                 auto_substeps: bool = False, safety: float = 0.9, serial_cpu: bool = True,
-                 **_ignored) -> None:
+                 auto_substeps: bool = False, safety: float = 0.9,
+                 serial_cpu: bool = True) -> None:
         super().__init__(model)
         self.serial_cpu = bool(serial_cpu)
-        self.integrator = Integrator.parse(integrator)
+        try:
+            self.integrator = Integrator.parse(integrator)
+        except ValueError as exc:
+            raise ValueError(f"sim.integrator: {exc}") from None
+        if auto_substeps and self.integrator != Integrator.SEMI_IMPLICIT_EULER:
+            raise ValueError(
+                "spring_solver.auto_substeps splits the fused semi-implicit Euler step only; "
+                f"sim.integrator = '{self.integrator.name.lower()}' runs the core integrator "
+                "(set [sim] substeps instead)")
         self._fallback = None
         if self.integrator != Integrator.SEMI_IMPLICIT_EULER:
             self._fallback = SolverParticles(model, integrator=self.integrator)
@@ -221,8 +229,13 @@ class SolverImplicitSprings(_SpringSolverBase):
     """
 
     def __init__(self, model, *, cg_iterations: int = 40, store_hessian: bool | None = None,
-                 **_ignored) -> None:
+                 integrator: Integrator | str | None = None) -> None:
         super().__init__(model)
+        if integrator is not None:
+            raise ValueError(
+                f"sim.integrator = '{integrator}': solver 'springs_implicit' is its own "
+                "integrator (backward Euler) and takes none; the core integrators run with "
+                "solver 'springs' or 'particles'")
         if cg_iterations < 1:
             raise ValueError("cg_iterations must be >= 1")
         self.cg_iterations = int(cg_iterations)
@@ -296,5 +309,22 @@ class SolverImplicitSprings(_SpringSolverBase):
         return self.rz.numpy().copy()
 
 
-register_solver("springs", lambda model, **kw: SolverSprings(model, **kw))
-register_solver("springs_implicit", lambda model, **kw: SolverImplicitSprings(model, **kw))
+def _factory(name: str, cls, options: tuple[str, ...]):
+    """A solver factory that rejects options the solver does not take (ValueError naming
+    them: the loader reports it on ``sim.solver``) instead of dropping them silently."""
+
+    def make(model, **kw):
+        unknown = sorted(set(kw) - set(options))
+        if unknown:
+            raise ValueError(f"solver '{name}' takes no option {', '.join(map(repr, unknown))} "
+                             f"(its options: {', '.join(options)})")
+        return cls(model, **kw)
+
+    return make
+
+
+SPRINGS_OPTIONS = ("integrator", "auto_substeps", "safety", "serial_cpu")
+SPRINGS_IMPLICIT_OPTIONS = ("cg_iterations", "store_hessian", "integrator")
+register_solver("springs", _factory("springs", SolverSprings, SPRINGS_OPTIONS))
+register_solver("springs_implicit",
+                _factory("springs_implicit", SolverImplicitSprings, SPRINGS_IMPLICIT_OPTIONS))
