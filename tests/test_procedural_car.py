@@ -89,7 +89,7 @@ def test_follow_camera_rides_behind_the_chassis(tmp_path):
     shot = render.load(p, device="cpu")
     shot.simulator.run(3)
     g, rig = shot.extras["procedural_graph"], shot.extras["procedural_car"]
-    W = g._world_of(rig.chassis)
+    W = g.world_of(rig.chassis)
     cam = shot.frame().camera
     np.testing.assert_allclose(cam.eye, (W @ [-6.0, 2.0, 0.0, 1.0])[:3], atol=1e-9)
     d = np.subtract(cam.target, cam.eye)

@@ -118,7 +118,7 @@ def _follow_lights(g: SceneGraph, ctx) -> None:
         node = g.lights.get(light.name)
         if node is None:
             continue
-        w = g._world_of(node)
+        w = g.world_of(node)
         light.position = tuple(float(v) for v in w[:3, 3])
         if light.kind in (LightKind.DIRECTIONAL, LightKind.SPOT):
             d = -w[:3, 2]

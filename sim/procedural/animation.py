@@ -337,10 +337,10 @@ class LookAt:
         self.nodes = [self.node]
 
     def __call__(self, graph: SceneGraph, t: float) -> None:
-        tgt = (graph._world_of(self.target)[:3, 3] if isinstance(self.target, int)
+        tgt = (graph.world_of(self.target)[:3, 3] if isinstance(self.target, int)
                else np.asarray(self.target, np.float64))
         p = graph.parent[self.node]
-        wp_ = np.eye(4) if p < 0 else graph._world_of(p)
+        wp_ = np.eye(4) if p < 0 else graph.world_of(p)
         eye_local = graph.translate[self.node]
         eye = wp_[:3, :3] @ eye_local + wp_[:3, 3]
         f = tgt - eye

@@ -191,7 +191,7 @@ class Emitter:
 
     def _follow_node(self) -> None:
         graph, node = self.attached
-        w = graph._world_of(node)
+        w = graph.world_of(node)
         c = w @ np.r_[np.asarray(self.config.center, np.float64), 1.0]
         a = w[:3, :3] @ np.asarray(self.config.axis, np.float64)
         a /= np.linalg.norm(a)

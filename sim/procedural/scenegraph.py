@@ -377,13 +377,16 @@ class SceneGraph:
         cam = self.cameras[name]
         if t is not None:
             self.pose(t)
-        w = self._world_of(cam.node)
+        w = self.world_of(cam.node)
         eye = w[:3, 3]
         fwd = -w[:3, 2] / np.linalg.norm(w[:3, 2])
         up = w[:3, 1] / np.linalg.norm(w[:3, 1])
         return tuple(eye), tuple(eye + fwd), tuple(up)
 
-    def _world_of(self, i: int) -> np.ndarray:
+    def world_of(self, i: int) -> np.ndarray:
+        """World matrix (4, 4) float64 of node ``i`` from the current host pose (the
+        product of the local matrices from its root down; no device read). Emitters,
+        look-at drivers, camera and light nodes use it once per frame."""
         w = np.eye(4)
         chain = []
         while i >= 0:
