@@ -374,6 +374,29 @@ def test_wave_drops_are_seeded_and_damped():
     assert np.abs(a).max() > 1e-4
 
 
+def test_wave_drops_at_a_high_rate_all_land():
+    """Many more drops per frame than internal steps: with no damping, no source and
+    reflecting borders the 5-point Laplacian sums to zero, so sum(u) after a frame is minus
+    the sum of every drop's Gaussian impulse (NumPy oracle from the controller's own seeded
+    drops). Dropping the drops beyond one per step would miss most of it."""
+    b = sim.ModelBuilder()
+    body = sim.add_wave_surface(b, size=(1.0, 1.0), resolution=16, speed=0.5, damping=0.0,
+                                drop_rate=3000.0, drop_strength=0.2, drop_radius=0.08, seed=4)
+    model = b.finalize("cpu")
+    ctl = body.controller
+    s = sim.Simulator(model, fps=30, substeps=1)
+    drops = np.asarray(ctl._drops(0, s.frame_dt))
+    steps = max(1, math.ceil(s.frame_dt / ctl.max_dt))
+    assert len(drops) > 20 * steps  # the regime the old one-drop-per-step code capped
+    s.step_frame()
+    u = s.state.extra[ctl.key].numpy().astype(np.float64)
+    iz, ix = np.divmod(np.arange(ctl.rows * ctl.cols), ctl.cols)
+    r = ctl.drop_radius / ctl.spacing
+    g = np.exp(-((ix[None] - drops[:, :1]) ** 2 + (iz[None] - drops[:, 1:2]) ** 2) / r ** 2)
+    expected = -(drops[:, 2:3] * g).sum()
+    assert u.sum() == pytest.approx(expected, rel=1e-4)
+
+
 @pytest.mark.gpu
 def test_cuda_matches_cpu(cuda_device):
     """The CUDA gather path (one graph per frame) against the CPU single-pass path: same

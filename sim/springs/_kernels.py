@@ -608,7 +608,9 @@ def wave_step(
     src_pos: wp.vec2,  # moving source (x, z) in grid units
     src_amp: float,  # forcing [m/s^2] at the source centre (0: off)
     src_radius: float,  # grid units
-    drop_pos: wp.vec3,  # (x, z, strength [m/s]) impulse this step (strength 0: none)
+    drops: wp.array[wp.vec3],  # (x, z, strength [m/s]) impulses of the frame, by step
+    drop_first: int,  # this step's drops: drops[drop_first:drop_end]
+    drop_end: int,
     drop_radius: float,
     # State (in / out):
     x: wp.array[wp.vec3],  # the surface particles, row-major (z, x), offset start
@@ -634,9 +636,10 @@ def wave_step(
     if src_amp != 0.0:
         r2 = wp.length_sq(p - src_pos) / (src_radius * src_radius)
         ui += src_amp * dt * wp.exp(-r2)
-    if drop_pos[2] != 0.0:
-        r2 = wp.length_sq(p - wp.vec2(drop_pos[0], drop_pos[1])) / (drop_radius * drop_radius)
-        ui -= drop_pos[2] * wp.exp(-r2)
+    for d in range(drop_first, drop_end):
+        dp = drops[d]
+        r2 = wp.length_sq(p - wp.vec2(dp[0], dp[1])) / (drop_radius * drop_radius)
+        ui -= dp[2] * wp.exp(-r2)
     u[tid] = ui
     h_new[tid] = hc + ui * dt
 

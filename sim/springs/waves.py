@@ -32,7 +32,8 @@ class WaveSurface:
         rows, cols: Grid size. spacing: dx [m]. rest_height: y of the still surface [m].
         speed: Wave speed c [m/s]. damping: gamma [1/s].
         drop_rate: Mean drops per second (Poisson, seeded: the same seed gives the same
-            drops). drop_strength: Downward velocity kick [m/s] at a drop's centre.
+            drops). Every drop is applied: drop d of a frame lands in internal step
+            d % steps, so a step takes several at high rates. drop_strength: Downward velocity kick [m/s] at a drop's centre.
         drop_radius: Gaussian radius of a drop [m].
         source_amplitude: Forcing [m/s^2] of the moving source (0: none), oscillating at
             source_frequency [Hz] and moving on a circle of source_path_radius [m] around
@@ -64,9 +65,11 @@ class WaveSurface:
         n = self.rows * self.cols
         self.h_new = wp.zeros(n, dtype=wp.float32, device=model.device)
         self.device = model.device
+        self._drops_dev = wp.zeros(16, dtype=wp.vec3, device=model.device)
 
     def init_state(self, model, state) -> None:
-        state.extra[self.key] = wp.zeros(self.rows * self.cols, dtype=wp.float32, device=model.device)
+        state.extra[self.key] = wp.zeros(self.rows * self.cols, dtype=wp.float32,
+                                         device=model.device)
 
     def _drops(self, frame: int, frame_dt: float) -> list[tuple[float, float, float]]:
         rng = np.random.default_rng([self.seed, frame])
@@ -74,11 +77,34 @@ class WaveSurface:
         return [(rng.uniform(0, self.cols - 1), rng.uniform(0, self.rows - 1), self.drop_strength)
                 for _ in range(k)]
 
+    @staticmethod
+    def _schedule(k: int, steps: int) -> tuple[np.ndarray, np.ndarray]:
+        """Drop d of a frame lands in internal step d % steps: (order of the drops grouped by
+        step, first index of each step's group; steps + 1 entries)."""
+        step_of = np.arange(k) % steps
+        order = np.argsort(step_of, kind="stable")
+        first = np.zeros(steps + 1, np.int64)
+        np.cumsum(np.bincount(step_of, minlength=steps), out=first[1:])
+        return order, first
+
+    def _upload_drops(self, drops) -> wp.array:
+        k = len(drops)
+        if k > self._drops_dev.shape[0]:
+            self._drops_dev = wp.zeros(max(k, 2 * self._drops_dev.shape[0]), dtype=wp.vec3,
+                                       device=self.device)
+        if k:
+            host = wp.array(np.asarray(drops, np.float32), dtype=wp.vec3, device="cpu")
+            wp.copy(self._drops_dev, host, count=k)
+        return self._drops_dev
+
     def pre_frame(self, model, state, time: float, frame_dt: float) -> None:
         steps = max(1, math.ceil(frame_dt / self.max_dt))
         dt = frame_dt / steps
         frame = int(round(time / frame_dt))
         drops = self._drops(frame, frame_dt)
+        order, first = self._schedule(len(drops), steps)
+        # every drop of the frame is applied (several per step at high rates)
+        drops_dev = self._upload_drops([drops[d] for d in order])
         u = state.extra[self.key]
         cx, cz = 0.5 * (self.cols - 1), 0.5 * (self.rows - 1)
         r_grid = self.source_path_radius / self.spacing
@@ -87,13 +113,12 @@ class WaveSurface:
             ang = self.source_path_speed * t
             src = wp.vec2(cx + r_grid * math.cos(ang), cz + r_grid * math.sin(ang))
             amp = self.source_amplitude * math.sin(2 * math.pi * self.source_frequency * t)
-            drop = drops[s] if s < len(drops) else (0.0, 0.0, 0.0)
             wp.launch(K.wave_step, dim=self.rows * self.cols,
                       inputs=[self.cols, self.rows, self.speed ** 2 * dt / self.spacing ** 2,
                               self.damping, dt, self.rest_height, src, amp,
-                              self.source_radius / self.spacing, wp.vec3(*drop),
-                              self.drop_radius / self.spacing, state.particle_x, self.start,
-                              u, self.h_new], device=self.device)
+                              self.source_radius / self.spacing, drops_dev, int(first[s]),
+                              int(first[s + 1]), self.drop_radius / self.spacing,
+                              state.particle_x, self.start, u, self.h_new], device=self.device)
             wp.launch(K.wave_commit, dim=self.rows * self.cols,
                       inputs=[self.rest_height, self.h_new, self.start, state.particle_x],
                       device=self.device)
