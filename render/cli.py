@@ -214,6 +214,7 @@ def main(argv: list[str] | None = None) -> int:
     import warp as wp
 
     wp.config.log_level = wp.LOG_WARNING
+    from render.runner import ResumeError
     from render.scene import SceneError
 
     parser = build_parser()
@@ -242,6 +243,9 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"unknown command {args.command}")
         return EXIT_BAD_INPUT
     except SceneError as exc:
+        print(f"kinema: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except ResumeError as exc:
         print(f"kinema: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except (FileNotFoundError, RuntimeError) as exc:

@@ -146,7 +146,8 @@ class FrameWriter:
     def submit(self, index: int, image: np.ndarray, *, png: bool = True) -> None:
         if self._error is not None:
             raise self._error
-        self._q.put((index, image, png))
+        # own copy: the caller's buffer (a CPU view of a framebuffer) is reused next frame
+        self._q.put((index, np.array(image, copy=True), png))
 
     def close(self) -> Path | None:
         self._q.put(None)

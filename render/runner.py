@@ -28,6 +28,10 @@ from .io import FrameWriter, atomic_path
 from .scene import Shot
 
 
+class ResumeError(ValueError):
+    """--resume cannot continue: no usable checkpoint, or one from another scene."""
+
+
 @dataclass
 class RunOptions:
     out_dir: Path
@@ -84,6 +88,14 @@ def _versions() -> dict[str, str]:
     return out
 
 
+def scene_hash(shot: Shot) -> str:
+    """Hash of the resolved scene (every key after overrides): identifies a resumable run."""
+    import hashlib
+
+    text = json.dumps(shot.scene.model_dump(mode="json"), sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
 def _latest_checkpoint(out_dir: Path) -> Path | None:
     cks = sorted((out_dir / "checkpoints").glob("frame_*.npz"))
     return cks[-1] if cks else None
@@ -110,8 +122,14 @@ def run_shot(shot: Shot, opts: RunOptions) -> RunSummary:
     if opts.resume:
         ck = _latest_checkpoint(out)
         if ck is None:
-            raise FileNotFoundError(f"{out}: --resume found no checkpoints/frame_*.npz")
-        simulator.load_checkpoint(ck)
+            raise ResumeError(f"{out}: --resume found no checkpoints/frame_*.npz")
+        try:
+            info = simulator.load_checkpoint(ck)
+        except ValueError as exc:
+            raise ResumeError(str(exc)) from None
+        if info["meta"].get("scene_hash") != scene_hash(shot):
+            raise ResumeError(f"{ck}: the checkpoint was written for a different scene or other "
+                              "--set / --seed values; resume with the same scene and options")
         first_frame = simulator.frame + 1
     total = shot.frames
     files: list[Path] = []
@@ -173,7 +191,7 @@ def run_shot(shot: Shot, opts: RunOptions) -> RunSummary:
                 if usd is not None:
                     usd.save()
                 simulator.save_checkpoint(out / "checkpoints" / f"frame_{simulator.frame:04d}.npz",
-                                          meta={"scene": shot.name})
+                                          meta={"scene": shot.name, "scene_hash": scene_hash(shot)})
     except sim.SimulationDiverged as exc:
         exit_code, message = 3, str(exc)
     except KeyboardInterrupt:
@@ -181,12 +199,19 @@ def run_shot(shot: Shot, opts: RunOptions) -> RunSummary:
     finally:
         if progress:
             progress.close()
-        video = writer.close()
-        if video:
-            files.append(video)
-        files.extend(writer.written[:0])
-        if usd is not None:
-            files.append(usd.close())
+        # close every writer even if one fails, so each file is complete or absent
+        errors: list[BaseException] = []
+        for close in (writer.close, usd.close if usd is not None else None):
+            if close is None:
+                continue
+            try:
+                path = close()
+                if path:
+                    files.append(path)
+            except Exception as exc:  # reported below, after the manifest is written
+                errors.append(exc)
+        if errors and exit_code == 0:
+            exit_code, message = 1, f"writing outputs failed: {errors[0]}"
     if stats_on:
         with atomic_path(stats_path) as tmp, open(tmp, "w", newline="") as fh:
             cols = list(stats_rows[0].keys()) if stats_rows else ["frame"]
@@ -198,12 +223,14 @@ def run_shot(shot: Shot, opts: RunOptions) -> RunSummary:
     manifest = {
         "scene": shot.name,
         "scene_file": str(shot.path),
+        "scene_hash": scene_hash(shot),
         "resolved_scene": shot.scene.model_dump(mode="json"),
         "seed": shot.scene.sim.seed,
         "device": str(shot.model.device),
         "versions": _versions(),
         "command_line": opts.command_line,
-        "frames_written": simulator.frame + 1,
+        "frames_simulated": simulator.frame,
+        "frames_written": max(0, simulator.frame + 1 - opts.start),
         "exit_code": exit_code,
         "message": message,
         "renderer": renderer_kind,
@@ -214,6 +241,8 @@ def run_shot(shot: Shot, opts: RunOptions) -> RunSummary:
     files.append(out / "manifest.json")
     if png:
         files.insert(0, out / "frames")
+    if errors:
+        raise errors[0]
     return RunSummary(frames=simulator.frame, simulated_time=simulator.time, wall_time=wall,
                       files=files, exit_code=exit_code, message=message,
                       steps=simulator.steps_taken - steps0)

@@ -306,14 +306,14 @@ class Shot:
     def frame(self) -> Frame:
         """The Frame of the simulator's current state (aliases its arrays, copies nothing)."""
         from .adapters import drawables_for, load_adapters
-        from .frame import LineSetDrawable, MeshDrawable, PointSetDrawable, SceneGraphRef
+        from .frame import Light, LineSetDrawable, MeshDrawable, PointSetDrawable, SceneGraphRef
 
         load_adapters()
         s = self.simulator
         camera = self.extras.get("camera_override", self.look.camera)
         if callable(camera):
             camera = camera(s.time)
-        f = Frame(index=s.frame, time=s.time, camera=camera, lights=self.look.lights,
+        f = Frame(index=s.frame, time=s.time, camera=camera, lights=list(self.look.lights),
                   materials=self.look.materials, background=self.look.background,
                   device=self.model.device,
                   hidden_surface=self.render_settings.hidden_surface)
@@ -327,6 +327,9 @@ class Shot:
                     f.lines.append(d)
                 elif isinstance(d, SceneGraphRef):
                     f.graph = d
+                elif isinstance(d, Light):  # posed by the engine: replaces the same-named
+                    # light in this Frame's own new list (the look's list is never mutated)
+                    f.lights = [d if li.name == d.name else li for li in f.lights]
                 else:
                     raise TypeError(f"adapter for {type(obj).__name__} returned {type(d).__name__}")
         return f

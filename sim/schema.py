@@ -26,7 +26,7 @@ from pydantic import BaseModel, ConfigDict
 class Section(BaseModel):
     """Base of every scene-file table: unknown keys are errors, values are validated."""
 
-    model_config = ConfigDict(extra="forbid", validate_default=True)
+    model_config = ConfigDict(extra="forbid", validate_default=True, allow_inf_nan=False)
 
 
 @dataclass
@@ -122,7 +122,7 @@ class BuildContext:
         if not p.is_absolute():
             p = self.scene_dir / p
         if not p.exists():
-            raise BuildError(key, f"asset file '{path}' not found (looked at {p})", path)
+            raise BuildError(key, f"asset file '{path}' not found (looked at {p.resolve()})", path)
         return p
 
     def check_material(self, key: str, name: str | None) -> None:

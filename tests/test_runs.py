@@ -225,3 +225,16 @@ def test_stats_csv_and_cli_commands(tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
         main(["--version"])
     assert exc.value.code == 0
+
+
+def test_resume_refuses_a_checkpoint_of_other_options(tmp_path, capsys):
+    base = ["run", "demo", "--out", str(tmp_path), "--device", "cpu", "--quiet", "--frames", "2",
+            "--renderer", "none", "--no-usd", "--checkpoint-every", "1",
+            "--set", "particles[0].count=20"]
+    assert main(base) == 0
+    capsys.readouterr()
+    assert main([*base, "--resume", "--seed", "99"]) == 2
+    assert "different scene or other --set / --seed" in capsys.readouterr().err
+    assert main(["run", "demo", "--out", str(tmp_path / "empty"), "--device", "cpu", "--quiet",
+                 "--resume"]) == 2
+    assert "found no checkpoints" in capsys.readouterr().err

@@ -72,6 +72,8 @@ BAD_SETS = [
     ("particles[0].count=[1,2]", "particles[0].count", "integer"),
     ("render.resolution=[0,10]", "render.resolution", "1..16384"),
     ("sim.frames", "sim.frames", "key.path=value"),
+    ("sim.gravity=[nan, 0.0, 0.0]", "sim.gravity", "finite number"),
+    ("forces.drag_linear=inf", "forces.drag_linear", "finite number"),
 ]
 
 

@@ -104,9 +104,9 @@ class Framebuffer:
         return self._rgba8
 
     def resolve_linear(self) -> np.ndarray:
-        """Linear float RGBA (height, width, 4) on the host."""
+        """Linear float RGBA (height, width, 4) on the host (a fresh array, never a view)."""
         if self._linear is None:
             self._linear = wp.zeros((self.height, self.width), dtype=wp.vec4, device=self.device)
         wp.launch(resolve_linear, dim=(self.height, self.width), inputs=[self.color, self.samples],
                   outputs=[self._linear], device=self.device)
-        return self._linear.numpy()
+        return self._linear.numpy().copy()

@@ -15,7 +15,6 @@ import warp as wp
 
 from .model import Model
 from .solver import Solver, SolverParticles
-from .state import State
 
 
 class SimulationDiverged(RuntimeError):
@@ -65,8 +64,10 @@ class Simulator:
 
     On CUDA the substeps of a frame are captured once as a CUDA graph and replayed; on the
     CPU they are plain launches. The divergence guard is checked after every frame (one
-    12-byte copy); a bad frame raises :class:`SimulationDiverged` and leaves
-    :attr:`state` at the last good frame.
+    8-byte copy); a bad frame raises :class:`SimulationDiverged`. :attr:`frame` then still
+    counts the frames completed, while :attr:`state` holds the failed frame's result (it is
+    not rolled back: keeping a copy of every frame would cost a full state copy per frame);
+    everything written before the failure is valid.
 
     Args:
         model: The finalized model.
@@ -238,7 +239,7 @@ class Simulator:
             with np.load(path) as z:
                 info = json.loads(bytes(z["info"]).decode())
                 arrays = {k[len("state/"):]: z[k] for k in z.files if k.startswith("state/")}
-        except (OSError, ValueError, KeyError) as exc:
+        except (OSError, ValueError, KeyError, EOFError) as exc:
             raise ValueError(f"{path}: not a Kinema checkpoint ({exc})") from exc
         if info["particle_count"] != self.model.particle_count:
             raise ValueError(f"{path}: checkpoint has {info['particle_count']} particles, "
@@ -247,7 +248,10 @@ class Simulator:
             raise ValueError(f"{path}: checkpoint was written with fps={info['fps']}, "
                              f"substeps={info['substeps']}; the scene has fps={self.fps}, "
                              f"substeps={self.substeps}")
-        self.state.load_numpy(arrays, forces_valid=bool(info["forces_valid"]))
+        try:
+            self.state.load_numpy(arrays, forces_valid=bool(info["forces_valid"]))
+        except (KeyError, ValueError) as exc:
+            raise ValueError(f"{path}: checkpoint does not match the scene's state: {exc}") from exc
         for i, c in enumerate(self.model.controllers):
             d = info["controllers"].get(str(i))
             if d is not None:
