@@ -142,10 +142,20 @@ times = [0.0, 1.0]
 values = [0.0, 5.0]
 """)
     shot = render.load(p, device="cpu")
-    shot.simulator.run(4)
+    look_lamp = next(li for li in shot.look.lights if li.name == "lamp")
+    look_pos = tuple(look_lamp.position)
+    shot.simulator.run(2)
+    f2 = shot.frame()
+    shot.simulator.run(2)
     f = shot.frame()
     lamp = next(li for li in f.lights if li.name == "lamp")
     np.testing.assert_allclose(lamp.position, [2.0, 2.0, 0.0], atol=1e-9)
+    # each Frame keeps its own pose (x = 5 t) and the shot's look is never mutated
+    lamp2 = next(li for li in f2.lights if li.name == "lamp")
+    np.testing.assert_allclose(lamp2.position, [1.0, 2.0, 0.0], atol=1e-9)
+    assert f.lights is not f2.lights and f.lights is not shot.look.lights
+    assert shot.look.lights[0] is look_lamp and tuple(look_lamp.position) == look_pos
+    assert len(f.lights) == len(shot.look.lights) == 1
     np.testing.assert_allclose(f.camera.eye, [0.0, 1.0, 6.0], atol=1e-9)
     np.testing.assert_allclose(f.camera.target, [0.0, 1.0, 5.0], atol=1e-9)
     assert f.camera.fov_y == pytest.approx(np.radians(30.0))

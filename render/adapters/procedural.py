@@ -1,8 +1,12 @@
 """Adapters of procedural animation: emitters as point sets (size, opacity, stable ids),
 terrain as a mesh, the scene graph as instanced prototype meshes plus a SceneGraphRef
-(hierarchy and symbol table for USD), the car's path as a line set."""
+(hierarchy and symbol table for USD), the car's path as a line set, and lights that
+follow nodes as posed copies of the look's lights (``Light`` objects, which replace the
+same-named light in that one Frame's list)."""
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 import warp as wp
@@ -109,26 +113,29 @@ def _prototype_meshes(g: SceneGraph, device, ctx) -> list:
     return meshes
 
 
-def _follow_lights(g: SceneGraph, ctx) -> None:
-    """Lights named by nodes take the node's world position and -z direction."""
+def _followed_lights(g: SceneGraph, ctx) -> list:
+    """New ``Light`` objects for the lights named by nodes: each takes its node's world
+    position and -z direction. The look's lights (shared by every Frame of the shot) are
+    never touched; the loader puts the returned lights into this Frame's own list."""
     if not g.lights:
-        return
-    shot = ctx.shot
-    for light in shot.look.lights:
+        return []
+    out = []
+    for light in ctx.shot.look.lights:
         node = g.lights.get(light.name)
         if node is None:
             continue
         w = g.world_of(node)
-        light.position = tuple(float(v) for v in w[:3, 3])
+        kw = {"position": tuple(float(v) for v in w[:3, 3])}
         if light.kind in (LightKind.DIRECTIONAL, LightKind.SPOT):
             d = -w[:3, 2]
-            light.direction = tuple(float(v) for v in d / np.linalg.norm(d))
+            kw["direction"] = tuple(float(v) for v in d / np.linalg.norm(d))
+        out.append(dataclasses.replace(light, **kw))
+    return out
 
 
 @drawables_for.register
 def _(obj: SceneGraph, model, state, ctx) -> list:
     meshes = _prototype_meshes(obj, model.device, ctx)
-    _follow_lights(obj, ctx)
     ref = SceneGraphRef(
         names=list(obj.names),
         parents=obj.parent_np,
@@ -140,4 +147,5 @@ def _(obj: SceneGraph, model, state, ctx) -> list:
         world=obj.world_numpy(),
         animated=obj.animated,
     )
-    return [ref, *[m for m in meshes if m.instances is not None and m.instances.shape[0] > 0]]
+    return [ref, *[m for m in meshes if m.instances is not None and m.instances.shape[0] > 0],
+            *_followed_lights(obj, ctx)]
