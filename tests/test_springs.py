@@ -397,6 +397,31 @@ def test_wave_drops_at_a_high_rate_all_land():
     assert u.sum() == pytest.approx(expected, rel=1e-4)
 
 
+@pytest.mark.parametrize("solver, opts", [("springs", {}), ("springs", {"serial_cpu": False}),
+                                           ("springs_implicit", {"cg_iterations": 2})])
+def test_recorded_steps_serve_many_substeps_and_report_the_substep(solver, opts):
+    """41 substeps (odd: the buffers alternate between frames) are recorded once per state
+    pair, not once per substep, and replays stay recorded across frames; the substep the
+    guard reports is still the real one. Two particles fall side by side on a slack spring
+    (no x motion): v_y after global substep k is g dt (k + 1), so max_speed = 77.5 g dt
+    is first exceeded at k = 77 = frame 2, substep 36."""
+    g, fps, sub = 10.0, 30.0, 41
+    dt = 1.0 / (fps * sub)
+    b = sim.ModelBuilder(gravity=(0.0, -g, 0.0))
+    b.max_speed = 77.5 * g * dt
+    b.add_particles([[0.0, 1.0, 0.0], [0.5, 1.0, 0.0]], masses=1.0)
+    sim.springs_of(b).add([0], [1], stiffness=10.0)
+    model = b.finalize("cpu")
+    s = sim.Simulator(model, sim.make_solver(solver, model, **opts), fps=fps, substeps=sub)
+    s.step_frame()
+    assert s.solver.recordings == 2 and len(s.solver._seqs) == 2
+    with pytest.raises(sim.SimulationDiverged) as exc:
+        s.step_frame()
+    e = exc.value
+    assert (e.frame, e.substep, e.what) == (2, 77 - sub, "speed above max_speed")
+    assert s.solver.recordings == 2  # frame 2 only replayed
+
+
 @pytest.mark.gpu
 def test_cuda_matches_cpu(cuda_device):
     """The CUDA gather path (one graph per frame) against the CPU single-pass path: same

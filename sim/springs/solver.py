@@ -9,6 +9,7 @@ a fixed list of launches with no host sync: a frame is one CUDA graph.
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 
 import numpy as np
 import warp as wp
@@ -27,44 +28,68 @@ def _empty_springs(model) -> Springs:
     return s
 
 
+class _Recorded(list):
+    """A step's recorded calls, plus the (launch, argument index) pairs that take the
+    substep number (set before each replay, so one recording serves every substep)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.substep_args: list = []
+
+
 class _SpringSolverBase(Solver):
     """Finds the model's springs and replays each step's launches from recorded
     ``wp.Launch`` objects: packing ~20 kernel arguments in Python costs more than a small
-    CPU kernel, and a step with a given (states, dt, substep) always launches the same list.
-    Other forces' ``apply`` stays a live call."""
+    CPU kernel, and a step with given (states, dt) always launches the same list (the
+    substep number, which only the divergence guard reports, is patched into the recorded
+    launch). Other forces' ``apply`` stays a live call.
 
-    MAX_RECORDED = 64
+    The recordings are keyed by (state pair, dt): a Simulator ping-pongs two states (plus
+    the scratch state of ``auto_substeps``), so a few keys serve any substep count. At most
+    ``MAX_RECORDED`` are kept, least recently used evicted first (a caller varying dt
+    does not grow the cache)."""
+
+    MAX_RECORDED = 16
 
     def __init__(self, model) -> None:
         super().__init__(model)
         self.springs = find_springs(model) or _empty_springs(model)
         self.others = [f for f in model.forces if f is not self.springs]
-        self._seqs: dict = {}
+        self._seqs: OrderedDict = OrderedDict()
+        self.recordings = 0  # steps recorded so far (diagnostics, tests)
         drag = model.drag_linear != 0.0 or model.drag_quadratic != 0.0
-        self.flags = (K.FLAG_DRAG if drag else 0) | (K.FLAG_COLLIDE if model.colliders_active else 0)
+        self.flags = ((K.FLAG_DRAG if drag else 0)
+                      | (K.FLAG_COLLIDE if model.colliders_active else 0))
 
     @staticmethod
-    def _key(state_in, state_out, dt: float, substep: int) -> tuple:
+    def _key(state_in, state_out, dt: float) -> tuple:
         return (id(state_in), state_in.particle_x.ptr, id(state_out), state_out.particle_x.ptr,
-                float(dt), int(substep))
+                float(dt))
 
-    def _replay(self, key, build) -> None:
+    def _replay(self, key, substep: int, build) -> None:
         seq = self._seqs.get(key)
         if seq is not None:
+            self._seqs.move_to_end(key)
+            for cmd, index in seq.substep_args:
+                cmd.set_param_at_index_from_ctype(index, substep)
             for fn in seq:
                 fn()
             return
-        seq = []
+        seq = _Recorded()
         build(seq)
-        if len(self._seqs) >= self.MAX_RECORDED:
-            self._seqs.clear()
+        self.recordings += 1
         self._seqs[key] = seq
+        while len(self._seqs) > self.MAX_RECORDED:
+            self._seqs.popitem(last=False)
 
     def _launch(self, seq: list, kernel, dim: int, inputs, outputs=(), block_dim: int = 256):
         cmd = wp.launch(kernel, dim=dim, inputs=list(inputs), outputs=list(outputs),
                         device=self.model.device, block_dim=block_dim, record_cmd=True)
         cmd.launch()
         seq.append(cmd.launch)
+        for index, arg in enumerate(kernel.adj.args):
+            if arg.label == "substep":
+                seq.substep_args.append((cmd, index))
 
     @staticmethod
     def _call(seq: list, fn) -> None:
@@ -166,7 +191,7 @@ class SolverSprings(_SpringSolverBase):
         return s
 
     def _step(self, state_in, state_out, dt: float, substep: int) -> None:
-        self._replay(self._key(state_in, state_out, dt, substep),
+        self._replay(self._key(state_in, state_out, dt), int(substep),
                      lambda seq: self._build_step(seq, state_in, state_out, dt, substep))
 
     def _build_step(self, seq, state_in, state_out, dt: float, substep: int) -> None:
@@ -262,7 +287,7 @@ class SolverImplicitSprings(_SpringSolverBase):
         if n == 0:
             wp.copy(state_out.time, state_in.time)
             return
-        self._replay(self._key(state_in, state_out, dt, substep),
+        self._replay(self._key(state_in, state_out, dt), int(substep),
                      lambda seq: self._build_step(seq, state_in, state_out, float(dt), substep))
         state_out.forces_valid = False
         _carry(state_in, state_out)
