@@ -11,6 +11,7 @@ Examples:
     (36, 64, 4)
 """
 
+from . import usd  # the writer imports pxr only when one is created
 from .camera import camera_matrices, look_at, orthographic, perspective, viewport
 from .frame import (
     Camera,
