@@ -39,7 +39,7 @@ def test_contact_points_are_at_rest_along_a_curved_path():
             worst = max(worst, np.linalg.norm(_contact_velocity(g, rig, node, t)))
             W0, W1 = g.world_at(t - 1e-4)[node], g.world_at(t + 1e-4)[node]
             hub_speeds.append(np.linalg.norm(W1[:3, 3] - W0[:3, 3]) / 2e-4)
-    assert 1.0 < min(hub_speeds) and max(hub_speeds) < 12.0  # the hubs really move
+    assert min(hub_speeds) > 1.0 and max(hub_speeds) < 12.0  # the hubs really move
     assert max(hub_speeds) - min(hub_speeds) > 0.3  # inner and outer wheels differ
     assert worst < 0.01 * 4.0, f"contact point slips at {worst:.4f} m/s"
 
