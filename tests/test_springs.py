@@ -422,6 +422,18 @@ def test_recorded_steps_serve_many_substeps_and_report_the_substep(solver, opts)
     assert s.solver.recordings == 2  # frame 2 only replayed
 
 
+def test_serial_cpu_kernels_refuse_cuda():
+    """scatter_springs and the single-pass step rely on serial CPU thread order: their
+    launch sites check the device (a stand-in CUDA device here; no GPU on this machine)."""
+    from types import SimpleNamespace
+
+    from sim.springs import _kernels as K
+
+    K.require_serial_cpu(wp.get_device("cpu"), "scatter_springs")
+    with pytest.raises(RuntimeError, match="serial CPU thread order"):
+        K.require_serial_cpu(SimpleNamespace(is_cuda=True), "scatter_springs")
+
+
 @pytest.mark.gpu
 def test_cuda_matches_cpu(cuda_device):
     """The CUDA gather path (one graph per frame) against the CPU single-pass path: same

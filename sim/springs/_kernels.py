@@ -43,6 +43,14 @@ FLAG_DRAG = 1  # drag / wind present: evaluate local_force (else gravity only)
 FLAG_COLLIDE = 2  # colliders present: run collide()
 
 
+def require_serial_cpu(device, kernel_name: str) -> None:
+    """Guard of the kernels whose result relies on CPU threads running serially in index
+    order (``scatter_springs``, ``STEP_SERIAL``): never launch them on CUDA."""
+    if device.is_cuda:
+        raise RuntimeError(f"{kernel_name} relies on serial CPU thread order and must not run "
+                           f"on {device}; CUDA uses the gather kernels")
+
+
 # -- spring forces --------------------------------------------------------------------------
 @wp.func
 def spring_pair_force(d: wp.vec3, dv: wp.vec3, rest_len: float, kc: wp.vec2):

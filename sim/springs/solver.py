@@ -212,6 +212,7 @@ class SolverSprings(_SpringSolverBase):
                     for f in self.others:
                         f.apply(m, state_in, fo)
                 self._call(seq, others)
+            K.require_serial_cpu(m.device, "step_semi_implicit_serial")
             self._launch(
                 seq, K.STEP_SERIAL[self.flags], m.particle_count,
                 [m.particle_mass, m.particle_inv_mass, m.particle_radius, m.force_params,

@@ -167,6 +167,7 @@ class Springs:
         if self._count == 0:
             return
         if not model.device.is_cuda:
+            K.require_serial_cpu(model.device, "scatter_springs")
             wp.launch(K.scatter_springs, dim=self._count,
                       inputs=[self.ends, self.spring_rest, self.spring_group, self.group_kc,
                               state.particle_x, state.particle_v],
