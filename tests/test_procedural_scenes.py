@@ -230,3 +230,44 @@ def test_forest_leaves_are_a_second_symbol(run_scene):
     g = shot.extras["procedural_graph"]
     assert len(leaves) == 1 and leaves[0].instances.shape[0] == len(g.instances[
         g.prototype_index("tree_leaf")]) > 0
+
+
+def test_frame_graph_world_is_an_owned_lazy_snapshot(tmp_path):
+    """SceneGraphRef.world is copied on the device per graph update and read to the host
+    only on demand; a Frame keeps its own pose after later steps (on the CPU the graph's
+    world array is a live view that the next update overwrites)."""
+    import render
+
+    p = _write(tmp_path, """
+[sim]
+fps = 10
+[graph]
+prototypes = [{name = "block", shape = "cube"}]
+[[nodes]]
+name = "base"
+translate = [0.0, 1.0, 0.0]
+[[nodes]]
+name = "mover"
+parent = "base"
+prototype = "block"
+[[channels]]
+node = "mover"
+property = "translate.x"
+times = [0.0, 1.0]
+values = [0.0, 5.0]
+""")
+    shot = render.load(p, device="cpu")
+    g = shot.extras["procedural_graph"]
+    shot.simulator.run(2)
+    f = shot.frame()
+    w = f.graph.world
+    assert w._host is None  # nothing read to the host yet
+    assert shot.frame().graph.world is w  # same graph version: no second copy
+    W1 = g.world_reference()
+    shot.simulator.run(2)
+    f2 = shot.frame()
+    assert f2.graph.world is not w
+    np.testing.assert_allclose(np.asarray(w, np.float64), W1, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(w)[1][:3, 3], [1.0, 1.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose(np.asarray(f2.graph.world)[1][:3, 3], [2.0, 1.0, 0.0], atol=1e-6)
+    assert np.asarray(w).shape == (2, 4, 4) and len(w) == 2

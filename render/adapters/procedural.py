@@ -133,6 +133,44 @@ def _followed_lights(g: SceneGraph, ctx) -> list:
     return out
 
 
+class WorldMatrices:
+    """``SceneGraphRef.world`` as a device snapshot: the (N, 4, 4) world matrices are
+    copied device to device when the Frame is made (a launch, no host sync; the Frame owns
+    the copy, so later steps never show through it) and read to the host only when a
+    consumer converts it (``np.asarray``, the USD writer), once. Renderers that draw the
+    instanced prototype meshes never touch it."""
+
+    def __init__(self, matrices: wp.array) -> None:
+        self.device_array = matrices
+        self.shape = (matrices.shape[0], 4, 4)
+        self._host: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def numpy(self) -> np.ndarray:
+        if self._host is None:
+            self._host = self.device_array.numpy().reshape(self.shape)
+        return self._host
+
+    def __array__(self, dtype=None, copy=None) -> np.ndarray:
+        a = self.numpy()
+        if dtype is not None and np.dtype(dtype) != a.dtype:
+            return a.astype(dtype)
+        return a.copy() if copy else a
+
+
+def _world_snapshot(g: SceneGraph, ctx) -> WorldMatrices:
+    """One device copy of the graph's world matrices per graph update (a static graph is
+    copied once; an animated one once per frame)."""
+    key = f"procedural.world.{id(g)}"
+    hit = ctx.cache.get(key)
+    if hit is None or hit[0] != g.version:
+        hit = (g.version, WorldMatrices(wp.clone(g.world_wp)))
+        ctx.cache[key] = hit
+    return hit[1]
+
+
 @drawables_for.register
 def _(obj: SceneGraph, model, state, ctx) -> list:
     meshes = _prototype_meshes(obj, model.device, ctx)
@@ -144,7 +182,7 @@ def _(obj: SceneGraph, model, state, ctx) -> list:
         scale=obj.scale.astype(np.float32),
         prototype=obj.prototype_np,
         prototypes=meshes,
-        world=obj.world_numpy(),
+        world=_world_snapshot(obj, ctx),
         animated=obj.animated,
     )
     return [ref, *[m for m in meshes if m.instances is not None and m.instances.shape[0] > 0],

@@ -157,6 +157,7 @@ class SceneGraph:
         self.animated: np.ndarray | None = None
         self.device = None
         self.time = 0.0
+        self.version = 0  # bumped by every update(): frontends re-snapshot world_wp then
         self._finalized = False
 
     # -- building ----------------------------------------------------------------------
@@ -338,11 +339,13 @@ class SceneGraph:
             if idx.shape[0]:
                 wp.launch(GK.gather_matrices, dim=idx.shape[0], inputs=[self.world_wp, idx],
                           outputs=[out], device=d)
+        self.version += 1
         return self.world_wp
 
     def world_numpy(self) -> np.ndarray:
-        """(N, 4, 4) float32 world matrices from the device (synchronizes)."""
-        return self.world_wp.numpy().reshape(-1, 4, 4)
+        """(N, 4, 4) float32 world matrices from the device (synchronizes). A host copy:
+        on the CPU ``wp.array.numpy()`` is a view the next :meth:`update` overwrites."""
+        return self.world_wp.numpy().reshape(-1, 4, 4).copy()
 
     def instance_matrices(self, prototype: str | int) -> wp.array:
         k = prototype if isinstance(prototype, int) else self.prototype_index(prototype)
