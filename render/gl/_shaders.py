@@ -209,7 +209,8 @@ in vec3 in_normal;
 in vec3 in_color;
 in vec2 in_uv;
 in vec3 in_tangent;
-in vec4 in_inst0;   // per-instance world matrix columns (identity without instancing)
+in vec4 in_inst0;   // per-instance world matrix rows, as Warp's row-major mat44 lies in
+                    // memory (uploaded device to device; identity without instancing)
 in vec4 in_inst1;
 in vec4 in_inst2;
 in vec4 in_inst3;
@@ -225,7 +226,7 @@ out vec3 g_mpos;    // model-space position and normal (two-part mapping)
 out vec3 g_mnrm;
 out vec3 g_wtan;    // world tangent (zero when the mesh has none)
 void main() {
-    mat4 m = mat4(in_inst0, in_inst1, in_inst2, in_inst3) * model;
+    mat4 m = transpose(mat4(in_inst0, in_inst1, in_inst2, in_inst3)) * model;
     vec4 wpos = m * vec4(in_position, 1.0);
     vec3 p = wpos.xyz / wpos.w;
     vec3 n = normalize(transpose(inverse(mat3(m))) * in_normal);

@@ -162,7 +162,8 @@ class _MeshSlot:
         self.nrm = GeometryBuffer(ctx, wp.vec3, interop=interop)
         self.col = GeometryBuffer(ctx, wp.vec3, interop=interop)
         self.idx = GeometryBuffer(ctx, wp.int32, interop=interop)
-        self.inst = GeometryBuffer(ctx, wp.mat44, interop="off")
+        self.inst = GeometryBuffer(ctx, wp.mat44, interop=interop)
+        self.inst_identity = False  # the instance buffer holds the one identity matrix
         self.uv = GeometryBuffer(ctx, wp.vec2, interop=interop)
         self.tan = GeometryBuffer(ctx, wp.vec3, interop=interop)
         self.key = None
@@ -412,11 +413,14 @@ class GLRenderer:
                        self._constant(nv, wp.vec2, (0.0, 0.0), dev))
         slot.tan.upload(mesh.tangents if mesh.tangents is not None else
                         self._constant(nv, wp.vec3, (0.0, 0.0, 0.0), dev))
-        if mesh.instances is not None:
-            inst = mesh.instances.numpy().reshape(-1, 4, 4)
-        else:
-            inst = np.eye(4, dtype=np.float32)[None]
-        ninst = slot.inst.write_host(_f4(np.transpose(inst, (0, 2, 1))))  # column-major
+        if mesh.instances is not None:  # row-major mat44s as they are (device to device)
+            ninst = slot.inst.upload(mesh.instances)
+            slot.inst_identity = False
+        else:  # one identity, written once while the mesh stays uninstanced
+            if not slot.inst_identity:
+                slot.inst.write_host(np.eye(4, dtype=np.float32))
+                slot.inst_identity = True
+            ninst = 1
         if slot.key != (nv, ni):
             slot.vao = self.ctx.vertex_array(self.mesh_prog, [
                 (slot.pos.buffer, "3f", "in_position"),
