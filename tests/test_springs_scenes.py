@@ -149,8 +149,21 @@ def test_checkpoint_resume_is_bit_exact(tmp_path, name):
     assert np.array_equal(a.simulator.state.particle_x.numpy(), b.simulator.state.particle_x.numpy())
 
 
+# CUDA vs CPU after 3 frames: the CUDA paths sum the same forces in another order (gather
+# per particle vs the CPU single pass; block sums of the CG dot products added by atomics;
+# FMA contraction), float32 rounding ~1e-7 relative per step that the stiff springs spread
+# over ~10-100 steps: 0.1 mm on bodies of ~1 m is far above that and far below the motion
+CUDA_CPU_ATOL = 1.0e-4  # [m]
+
+
 @pytest.mark.gpu
 @pytest.mark.parametrize("name", sorted(SCENES))
 def test_scene_runs_on_cuda_with_graphs(run_scene, name):
     shot = run_scene(f"scenes/{name}.toml", frames=3, overrides=SCENES[name], device="cuda:0")
     assert shot.simulator.use_graph
+    ref = run_scene(f"scenes/{name}.toml", frames=3, overrides=SCENES[name], device="cpu")
+    x = shot.simulator.state.particle_x.numpy()
+    x_ref = ref.simulator.state.particle_x.numpy()
+    moved = np.abs(x_ref - ref.model.particle_x0.numpy()).max()
+    assert moved > 10 * CUDA_CPU_ATOL  # the comparison means something (waves: 1.7 mm)
+    np.testing.assert_allclose(x, x_ref, rtol=0.0, atol=CUDA_CPU_ATOL)
