@@ -33,33 +33,31 @@ RASTER_BRESENHAM = wp.constant(0)
 RASTER_DDA = wp.constant(1)
 
 
-class LineClip(enum.IntEnum):
+class _ParsedEnum(enum.IntEnum):
+    """An option enum that also takes its member name, case-insensitively."""
+
+    @classmethod
+    def parse(cls, v):
+        if isinstance(v, cls):
+            return v
+        try:
+            return cls[str(v).upper()]
+        except KeyError:
+            names = " or ".join(repr(m.name.lower()) for m in cls)
+            raise ValueError(f"{_OPTION_NAMES[cls.__name__]} {v!r}: expected {names}") from None
+
+
+_OPTION_NAMES = {"LineClip": "line clip", "LineRaster": "line raster"}  # for the messages
+
+
+class LineClip(_ParsedEnum):
     COHEN_SUTHERLAND = 0
     LIANG_BARSKY = 1
 
-    @classmethod
-    def parse(cls, v):
-        if isinstance(v, cls):
-            return v
-        try:
-            return cls[str(v).upper()]
-        except KeyError:
-            raise ValueError(f"line clip {v!r}: expected 'cohen_sutherland' or "
-                             "'liang_barsky'") from None
 
-
-class LineRaster(enum.IntEnum):
+class LineRaster(_ParsedEnum):
     BRESENHAM = 0
     DDA = 1
-
-    @classmethod
-    def parse(cls, v):
-        if isinstance(v, cls):
-            return v
-        try:
-            return cls[str(v).upper()]
-        except KeyError:
-            raise ValueError(f"line raster {v!r}: expected 'bresenham' or 'dda'") from None
 
 
 # -- clipping ---------------------------------------------------------------------------------
