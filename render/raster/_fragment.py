@@ -13,6 +13,11 @@ import warp as wp
 from ._blend import blend_rgba
 from ._shading import Lights, SurfaceMaterial, shade
 
+# window coordinates are snapped to 1/SUBPIXEL pixel (the pipeline's setup stage); here so
+# the texture stage, which the pipeline imports, reads the same constant
+SUBPIXEL = wp.constant(256)  # 8 bits of sub-pixel precision, as GPUs snap vertices
+HALF_SUBPIXEL = wp.constant(128)
+
 SHADE_FLAT = wp.constant(0)
 SHADE_GOURAUD = wp.constant(1)
 SHADE_PHONG = wp.constant(2)

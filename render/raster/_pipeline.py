@@ -16,15 +16,13 @@ from __future__ import annotations
 
 import warp as wp
 
-from ._fragment import SHADE_FLAT, SHADE_GOURAUD, blend, shade_fragment
+from ._fragment import HALF_SUBPIXEL, SHADE_FLAT, SHADE_GOURAUD, SUBPIXEL, blend, shade_fragment
 from ._shading import Lights, SurfaceMaterial, shade
 from ._texture import Textures, neighbour_bary, shade_textured
 
 wp.set_module_options({"enable_backward": False})  # no gradients: half the compile time
 
 TILE = wp.constant(16)  # tile edge [samples]; a 16 x 16 tile is 8 warps of one tile list
-SUBPIXEL = wp.constant(256)  # 8 bits of sub-pixel precision, as GPUs snap vertices
-HALF_SUBPIXEL = wp.constant(128)
 
 FLAG_BACK = wp.constant(1)  # back-facing triangle drawn two-sided
 FLAG_BLENDED = wp.constant(2)

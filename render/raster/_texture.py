@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from ._fragment import SHADE_GOURAUD, shade_fragment
+from ._fragment import SHADE_GOURAUD, SUBPIXEL, shade_fragment
 from ._shading import Lights, SurfaceMaterial
 
 WRAP_REPEAT = wp.constant(0)
@@ -255,7 +255,7 @@ def neighbour_bary(iw: wp.vec3, sx: wp.vec3i, sy: wp.vec3i, e0: float, e1: float
     """Barycentric coordinates (in the source triangle) of the samples one pixel to the
     right and one below: the edge functions are linear in the sample position, so the
     neighbours' values come from their slopes (the 2x2-quad derivatives of a GPU, exact)."""
-    s = 256.0  # the pipeline's SUBPIXEL: one sample step in edge-function units
+    s = float(SUBPIXEL)  # one sample step in edge-function units
     e0x = e0 - float(sy[2] - sy[1]) * s
     e1x = e1 - float(sy[0] - sy[2]) * s
     e2x = e2 - float(sy[1] - sy[0]) * s
