@@ -1,5 +1,7 @@
 """All-pairs gravitation: straightforward vs tiled kernels vs Warp's own tile N-body example,
-NumPy at small n, and the Barnes-Hut tree per step.
+NumPy at small n, and the Barnes-Hut tree per step; the energy diagnostics (exact pair
+energy, straightforward vs tiled; the deterministic parallel sum vs the one-thread sum it
+replaced and vs ``wp.utils.array_sum``).
 
 Interactions/s = n^2 / time (self pairs included, the convention of GPU Gems 3 and of
 Warp's example); FLOP/s = 20 flops x interactions/s, quoted as % of the FP32 FMA peak
@@ -18,6 +20,7 @@ import warp as wp
 
 import sim
 from sim.pairs import Gravitation, plummer_sphere
+from sim.pairs._kernels import DeterministicSum
 
 from .peaks import measure_peaks
 from .runner import Bench, benchmark
@@ -174,3 +177,65 @@ def bench_cutoff_grid(b: Bench) -> None:
         t = b.time(lambda: grid.apply(model, state, out))
         b.add("lennard-jones grid (build + query)", n=n, timing=t, work=n / 1e6,
               unit="M atoms/s", baseline="tiled all-pairs LJ", baseline_timing=t_tiled)
+
+
+@wp.kernel
+def _one_thread_sum(values: wp.array[wp.float64], count: int, out: wp.array[wp.float64]):
+    # the energy sum before DeterministicSum (one thread walks every value)
+    acc = wp.float64(0.0)
+    for i in range(count):
+        acc += values[i]
+    out[0] = acc
+
+
+@benchmark("pairs")
+def bench_energy(b: Bench) -> None:
+    """Energy diagnostics (run every frame with --stats-csv): the float64 sum of n
+    per-particle energies, and the exact all-pairs energy, straightforward vs tiled."""
+    peaks = measure_peaks(b)
+    dev = b.device
+    cuda = dev.is_cuda
+    for n in b.sizes([1 << 16, 1 << 20, 1 << 24] if cuda else [1 << 16, 1 << 20],
+                     smoke=[1 << 12]):
+        v = np.random.default_rng(0).normal(size=n)
+        vals = wp.array(v, dtype=wp.float64, device=dev)
+        red = DeterministicSum(dev, n)
+        one = wp.zeros(1, dtype=wp.float64, device=dev)
+        peer = wp.zeros(1, dtype=wp.float64, device=dev)
+        t_one = b.time(lambda vals=vals, n=n, one=one: wp.launch(
+            _one_thread_sum, dim=1, inputs=[vals, n], outputs=[one], device=dev))
+        t_peer = b.time(lambda vals=vals, peer=peer: wp.utils.array_sum(vals, out=peer))
+        t = b.time(lambda red=red, vals=vals, n=n: red.launch(vals, n))
+        got = float(red.out.numpy()[0])
+        scale = float(np.abs(v).sum())
+        gbs = 8.0 * n / 1e9
+        b.add("energy sum: one thread (before)", n=n, timing=t_one, work=gbs, unit="GB/s")
+        b.add("energy sum: wp.utils.array_sum (peer; CUB order on CUDA)", n=n, timing=t_peer,
+              work=gbs, unit="GB/s")
+        b.add("energy sum: DeterministicSum (3 passes)", n=n, timing=t, work=gbs, unit="GB/s",
+              baseline="one thread", baseline_timing=t_one,
+              x_array_sum=t_peer.median / t.median,
+              pct_copy_bw=100.0 * 8.0 * n / t.median / peaks["copy_bytes_per_s"],
+              rel_diff_array_sum=abs(got - float(peer.numpy()[0])) / scale,
+              rel_diff_one_thread=abs(got - float(one.numpy()[0])) / scale)
+    for n in b.sizes([1 << 14, 1 << 16, 1 << 18] if cuda else [1 << 10, 1 << 12],
+                     smoke=[256]):
+        f = Gravitation(softening=SOFTENING, method="tiled")
+        model = _model(n, dev, [f])
+        state = model.state()
+        def energy(f=f, model=model, state=state):
+            return f.energy(model, state)
+
+        rep = 3 if n > (1 << 16) else None
+        f.tiled_energy = False
+        t_direct = b.time(energy, repeat=rep)
+        e_direct = energy()
+        f.tiled_energy = True
+        t = b.time(energy, repeat=rep)
+        e_tiled = energy()
+        inter = float(n) * float(n)
+        b.add("gravity energy: straightforward kernel + sum", n=n, timing=t_direct,
+              work=inter / 1e12, unit="T pairs/s")
+        b.add("gravity energy: tiled kernel + sum", n=n, timing=t, work=inter / 1e12,
+              unit="T pairs/s", baseline="straightforward", baseline_timing=t_direct,
+              rel_diff=abs(e_tiled - e_direct) / max(abs(e_direct), 1e-300))

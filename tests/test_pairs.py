@@ -20,6 +20,7 @@ from sim.pairs import (
     PairLaw,
     ScreenedCoulomb,
 )
+from sim.pairs import _kernels as K
 from sim.pairs.neighbors import grid_sorted_index, neighbor_count
 
 
@@ -301,6 +302,72 @@ def test_harmonic_trap_force_energy_and_period():
                       fps=1 / (2 * math.pi), substeps=500)
     s.step_frame()
     assert abs(s.state.particle_x.numpy()[0, 0] - 0.3) < 1e-3
+
+
+# -- energies: tiled pair energy and the deterministic parallel sum ----------------------
+def _ordered_sum_oracle(v, scale=1.0):
+    """NumPy replay of DeterministicSum's addition order (strided passes, then serial)."""
+    v = np.asarray(v, np.float64)
+    for threads in (K.SUM_THREADS_1, K.SUM_THREADS_2):
+        t = min(v.size, threads)
+        acc = np.zeros(t)
+        for r in range(0, v.size, t):  # acc[t] += v[t + r]: index order per thread
+            chunk = v[r:r + t]
+            acc[:chunk.size] += chunk
+        v = acc
+    total = 0.0
+    for x in v:
+        total += float(x)
+    return total * scale
+
+
+@pytest.mark.parametrize("n", [1, 300, 70001])
+def test_deterministic_sum_order_bits_and_accuracy(n):
+    rng = np.random.default_rng(n)
+    v = rng.normal(size=n) * 10.0 ** rng.uniform(-3, 3, n)
+    red = K.DeterministicSum("cpu", n)
+    got = red(wp.array(v, dtype=wp.float64, device="cpu"))
+    assert got == _ordered_sum_oracle(v)  # the documented order, bit for bit
+    assert red(wp.array(v, dtype=wp.float64, device="cpu")) == got  # same bits again
+    bound = n * 2.0 ** -53 * np.abs(v).sum()
+    assert abs(got - math.fsum(v)) <= bound
+    v32 = v.astype(np.float32)  # float32 input, scaled (the tree's 1/2 sum U_i)
+    half = red(wp.array(v32, dtype=wp.float32, device="cpu"), scale=0.5)
+    assert half == _ordered_sum_oracle(v32, 0.5)
+    if n > 1:
+        assert red(wp.array(v, dtype=wp.float64, device="cpu"), n - 1) == _ordered_sum_oracle(
+            v[:-1])
+    with pytest.raises(ValueError, match="sized for"):
+        red.launch(wp.zeros(n + 1, dtype=wp.float64, device="cpu"), n + 1)
+    assert K.DeterministicSum("cpu", 0)(wp.zeros(1, dtype=wp.float64, device="cpu")) == 0.0
+
+
+@pytest.mark.parametrize("tile", [64, 128])
+def test_tiled_pair_energy_matches_straightforward_bits_and_numpy(tile):
+    rng = np.random.default_rng(4)
+    n = 300  # not a multiple of the tile: the last tile is padded
+    x = rng.uniform(-2, 2, (n, 3)).astype(np.float32)
+    q = rng.choice([-1.0, 1.0], n).astype(np.float32)
+    alive = np.arange(n) % 7 != 3
+    fs = [Gravitation(softening=0.05, method="tiled", tile=tile),
+          Coulomb(k=1.0, softening=0.05, tile=tile)]
+    model = _model(x, masses=rng.uniform(0.5, 2.0, n).astype(np.float32), forces=fs,
+                   charge=q, alive=alive)
+    st = model.state()
+    m = model.particle_mass.numpy().astype(np.float64)
+    for f, s, c in ((fs[0], m, -1.0), (fs[1], q.astype(np.float64), 1.0)):
+        assert not f.tiled_energy  # CPU default: the straightforward kernel (faster here)
+        e_direct = f.energy(model, st)
+        pe_direct = f._pe.numpy()[:n].copy()
+        f.tiled_energy = True
+        e_tiled = f.energy(model, st)
+        assert np.array_equal(f._pe.numpy()[:n], pe_direct) and e_tiled == e_direct
+        s = np.where(alive, s, 0.0)
+        d = x[None].astype(np.float64) - x[:, None]
+        r = np.sqrt((d * d).sum(-1) + 0.05 ** 2)
+        np.fill_diagonal(r, np.inf)
+        ref = 0.5 * c * (np.outer(s, s) / r).sum()
+        assert abs(e_tiled - ref) < 1e-5 * np.abs(0.5 * np.outer(s, s) / r).sum()
 
 
 def test_bad_inputs_raise_clear_errors():

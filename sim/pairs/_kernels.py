@@ -11,8 +11,9 @@ share the law's ``@wp.func``:
   unrolled on CUDA; the j-range may be split over several blocks (``reduce_partials``
   adds the partial sums in chunk order);
 * ``grid``: the cutoff sum over a :class:`~sim.pairs.neighbors.NeighborGrid` query, O(n);
-* ``energy`` / ``energy_grid``: per-particle half sums of the pair potential, float64
-  (diagnostics).
+* ``energy`` / ``energy_tiled`` / ``energy_grid``: per-particle half sums of the pair
+  potential, float64 (diagnostics); ``energy_tiled`` is ``energy`` over shared tiles (same
+  j order, same bits on the CPU); :class:`DeterministicSum` adds them up in parallel.
 
 Positions and strengths travel packed as ``wp.vec4(x, y, z, s)`` (one 16-byte load per
 body; s = 0 for dead particles), written by :func:`pack_bodies` each evaluation.
@@ -22,6 +23,7 @@ All sums are per-thread in a fixed order: bit-reproducible on the CPU, no atomic
 from __future__ import annotations
 
 from types import SimpleNamespace
+from typing import Any
 
 import warp as wp
 
@@ -53,13 +55,81 @@ def pack_bodies(
     bodies[i] = wp.vec4(p[0], p[1], p[2], s)
 
 
+# -- deterministic parallel sum (energies) --------------------------------------------------
+SUM_THREADS_1 = 32768  # first pass: thread t sums values[t], values[t + T1], ... (coalesced)
+SUM_THREADS_2 = 256  # second pass over the first pass's partial sums
+
+
 @wp.kernel
-def sum_float64(values: wp.array[wp.float64], count: int, out: wp.array[wp.float64]):
-    """Sequential sum in one thread: deterministic on every device (diagnostics only)."""
+def _strided_sum(values: wp.array[Any], n: int, stride: int, out: wp.array[wp.float64]):
+    """out[t] = sum of values[t::stride] in index order (float64)."""
+    t = wp.tid()
     acc = wp.float64(0.0)
-    for i in range(count):
+    i = t
+    while i < n:
+        acc += wp.float64(values[i])
+        i += stride
+    out[t] = acc
+
+
+# declared up front: one module build instead of a rebuild when a new dtype first launches
+wp.overload(_strided_sum, {"values": wp.array[wp.float32], "out": wp.array[wp.float64]})
+wp.overload(_strided_sum, {"values": wp.array[wp.float64], "out": wp.array[wp.float64]})
+
+
+@wp.kernel
+def _final_sum(values: wp.array[wp.float64], n: int, scale: wp.float64,
+               out: wp.array[wp.float64]):
+    acc = wp.float64(0.0)
+    for i in range(n):
         acc += values[i]
-    out[0] = acc
+    out[0] = acc * scale
+
+
+class DeterministicSum:
+    """``scale * sum(values[:n])`` in float64 by three launches, no atomics, no host sync.
+
+    Pass 1: ``T1 = min(n, 32768)`` threads, thread t adds ``values[t::T1]`` in index order;
+    pass 2: ``T2 = min(T1, 256)`` threads over those partial sums the same way; pass 3: one
+    thread adds the ``T2`` sums. The order of every addition is fixed by ``n`` alone, so the
+    result has the same bits on every run and on every device (CPU and CUDA add the same
+    float64 values in the same order), unlike ``wp.utils.array_sum`` (CUB's tree on CUDA).
+    Versus an exact sum the error is the usual float64 bound, < n * 2^-53 * sum |v|.
+
+    Args:
+        device: The Warp device.
+        n: Largest count that will be summed.
+    """
+
+    def __init__(self, device, n: int) -> None:
+        self.device = wp.get_device(device)
+        self.n = int(n)
+        self._p1 = wp.zeros(max(min(self.n, SUM_THREADS_1), 1), dtype=wp.float64,
+                            device=self.device)
+        self._p2 = wp.zeros(max(min(self.n, SUM_THREADS_2), 1), dtype=wp.float64,
+                            device=self.device)
+        self.out = wp.zeros(1, dtype=wp.float64, device=self.device)
+
+    def launch(self, values: wp.array, n: int | None = None, scale: float = 1.0) -> wp.array:
+        """Sum ``values[:n]`` (float32 or float64) into ``self.out`` (device, float64[1])."""
+        n = self.n if n is None else int(n)
+        if n > self.n:
+            raise ValueError(f"DeterministicSum sized for {self.n} values, got {n}")
+        d = self.device
+        if n == 0:
+            self.out.zero_()
+            return self.out
+        t1 = min(n, SUM_THREADS_1)
+        t2 = min(t1, SUM_THREADS_2)
+        wp.launch(_strided_sum, dim=t1, inputs=[values, n, t1], outputs=[self._p1], device=d)
+        wp.launch(_strided_sum, dim=t2, inputs=[self._p1, t1, t2], outputs=[self._p2], device=d)
+        wp.launch(_final_sum, dim=1, inputs=[self._p2, t2, wp.float64(scale)],
+                  outputs=[self.out], device=d)
+        return self.out
+
+    def __call__(self, values: wp.array, n: int | None = None, scale: float = 1.0) -> float:
+        """The sum as a Python float (syncs the host)."""
+        return float(self.launch(values, n, scale).numpy()[0])
 
 
 @wp.kernel
@@ -245,6 +315,33 @@ def _make(law: PairLaw, fast_math: bool, tile: int, ilp: int, unroll: bool) -> S
                 u += wp.float64(energy(wp.vec3(bj[0], bj[1], bj[2]) - xi, bi[3], bj[3], params))
         out[i] = wp.float64(0.5) * u
 
+    @wp.kernel(module=module)
+    def pair_energy_tiled(
+        params: wp.vec4,
+        bodies: wp.array[wp.vec4],
+        n: int,
+        out: wp.array[wp.float64],
+    ):
+        # pair_energy over shared-memory tiles (launch with block_dim = TILE): the same
+        # j order, so the same bits as pair_energy on the CPU
+        tid = wp.tid()
+        i = tid
+        bi = wp.vec4(0.0)
+        if i < n:
+            bi = bodies[i]
+        xi = wp.vec3(bi[0], bi[1], bi[2])
+        u = wp.float64(0.0)
+        for k in range((n + TILE - 1) // TILE):
+            t = wp.tile_load(bodies, shape=TILE, offset=k * TILE, storage="shared")
+            for jj in range(TILE):
+                j = k * TILE + jj
+                if j != i and j < n:
+                    bj = t[jj]
+                    u += wp.float64(energy(wp.vec3(bj[0], bj[1], bj[2]) - xi, bi[3], bj[3],
+                                           params))
+        if i < n:
+            out[i] = wp.float64(0.5) * u
+
     # The j-range can be split over `split` blocks per i-block (partial sums written to
     # partial[chunk, i], reduced in a fixed order by `reduce_partials`): at n ~ 65k one
     # i-block per 2*TILE bodies gives too few blocks to fill an H100's 132 SMs.
@@ -362,6 +459,12 @@ def _make(law: PairLaw, fast_math: bool, tile: int, ilp: int, unroll: bool) -> S
         tiles = max(1, (n + tile - 1) // tile)
         return iblocks * split * tile, (tiles + split - 1) // split
 
+    def energy_tiled_threads(n: int) -> int:
+        """Threads of ``energy_tiled`` for n bodies (whole blocks of ``tile``)."""
+        return max(1, (n + tile - 1) // tile) * tile
+
     return SimpleNamespace(direct=direct, tiled=tiled, grid=grid, energy=pair_energy,
+                           energy_tiled=pair_energy_tiled,
+                           energy_tiled_threads=energy_tiled_threads,
                            energy_grid=pair_energy_grid, tile=tile, ilp=ilp,
                            tiled_launch=tiled_launch, module=module)

@@ -92,6 +92,7 @@ class PairForce:
         if split is not None and int(split) < 1:
             raise ValueError("split must be >= 1")
         self.split = split
+        self._tiled_energy = None
         self.model = None
 
     # -- Force protocol ----------------------------------------------------------------
@@ -105,7 +106,7 @@ class PairForce:
         self._strength = self._strength_array(model)
         self._bodies = wp.zeros(n, dtype=wp.vec4, device=d)
         self._pe = wp.zeros(max(n, 1), dtype=wp.float64, device=d)
-        self._pe_sum = wp.zeros(1, dtype=wp.float64, device=d)
+        self._pe_sum = K.DeterministicSum(d, n)
         self._split = (K.auto_split(d, n, self.tile, self.ilp) if self.split is None
                        else int(self.split))
         self._partial = wp.zeros((self._split if self._split > 1 else 1,
@@ -154,11 +155,27 @@ class PairForce:
             wp.launch(self.kernels.energy_grid, dim=n,
                       inputs=[self.params, self.cutoff, self._grid.id, self._bodies],
                       outputs=[self._pe], device=d)
+        elif self.tiled_energy:
+            k = self.kernels
+            wp.launch(k.energy_tiled, dim=k.energy_tiled_threads(n),
+                      inputs=[self.params, self._bodies, n], outputs=[self._pe],
+                      block_dim=k.tile, device=d)
         else:
             wp.launch(self.kernels.energy, dim=n, inputs=[self.params, self._bodies, n],
                       outputs=[self._pe], device=d)
-        wp.launch(K.sum_float64, dim=1, inputs=[self._pe, n], outputs=[self._pe_sum], device=d)
-        return float(self._pe_sum.numpy()[0])
+        return self._pe_sum(self._pe, n)
+
+    @property
+    def tiled_energy(self) -> bool:
+        """Whether the exact pair energy runs the tiled kernel (default: on CUDA; same
+        j order as the straightforward kernel, so the same per-particle sums)."""
+        if self._tiled_energy is None:
+            return self.model is not None and self.model.device.is_cuda
+        return self._tiled_energy
+
+    @tiled_energy.setter
+    def tiled_energy(self, value: bool | None) -> None:
+        self._tiled_energy = None if value is None else bool(value)
 
     def stable_dt(self, model) -> float | None:
         return None
@@ -386,7 +403,7 @@ class HarmonicTrap:
 
     def finalize(self, model) -> None:
         self._out = wp.zeros(max(model.particle_count, 1), dtype=wp.float64, device=model.device)
-        self._sum = wp.zeros(1, dtype=wp.float64, device=model.device)
+        self._sum = K.DeterministicSum(model.device, model.particle_count)
 
     def apply(self, model, state, forces) -> None:
         if model.particle_count:
@@ -402,9 +419,7 @@ class HarmonicTrap:
         wp.launch(K.harmonic_trap_energy, dim=n,
                   inputs=[model.particle_mass, self.k, self.center, state.particle_x,
                           state.particle_alive], outputs=[self._out], device=model.device)
-        wp.launch(K.sum_float64, dim=1, inputs=[self._out, n], outputs=[self._sum],
-                  device=model.device)
-        return float(self._sum.numpy()[0])
+        return self._sum(self._out, n)
 
     def stable_dt(self, model) -> float | None:
         w = max(self.omega)

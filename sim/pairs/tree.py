@@ -22,6 +22,8 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from ._kernels import DeterministicSum
+
 MORTON_BITS = 10  # per axis, 30-bit codes
 STACK = 64
 BOUNDS_THREADS = 16384  # threads of the bounds reduction (each takes a strided slice)
@@ -275,14 +277,6 @@ def _traverse(
     potential[i] = -gm * phi
 
 
-@wp.kernel
-def _half_sum(values: wp.array[float], n: int, out: wp.array[wp.float64]):
-    acc = wp.float64(0.0)
-    for i in range(n):
-        acc += wp.float64(values[i])
-    out[0] = wp.float64(0.5) * acc
-
-
 class BarnesHutTree:
     """Device-built radix tree over ``n`` bodies and the Barnes-Hut force walk.
 
@@ -308,7 +302,7 @@ class BarnesHutTree:
         self.node_size2 = wp.zeros(k, dtype=float, device=d)
         self.counts = wp.zeros(m, dtype=wp.int32, device=d)
         self.potential = wp.zeros(m, dtype=float, device=d)
-        self._pe = wp.zeros(1, dtype=wp.float64, device=d)
+        self._pe = DeterministicSum(d, m)
 
     def build(self, bodies: wp.array) -> None:
         """Rebuild from packed bodies (x, y, z, m) (``wp.vec4``, length n)."""
@@ -345,9 +339,7 @@ class BarnesHutTree:
         same approximation as the forces; syncs the host)."""
         if self.n == 0:
             return 0.0
-        wp.launch(_half_sum, dim=1, inputs=[self.potential, self.n], outputs=[self._pe],
-                  device=self.device)
-        return float(self._pe.numpy()[0])
+        return self._pe(self.potential, self.n, scale=0.5)
 
     def interaction_count(self) -> int:
         """Interactions (body-body + body-node) of the last walk (syncs the host)."""
