@@ -104,6 +104,32 @@ def test_boids_are_deterministic_on_the_cpu(device):
     np.testing.assert_array_equal(a[0], b[0])
 
 
+def test_other_particles_in_the_model_change_nothing(device):
+    """The flock's grid holds its own slice only: particles before and after the flock
+    (placed among the agents, at rest, dead and alive) neither steer it nor get forces,
+    and the agents move exactly as a flock alone does (same flock-local grid order)."""
+    rng = np.random.default_rng(6)
+    x, v = rng.random((120, 3)) * 2.0, rng.normal(size=(120, 3))
+    cfg = BoidsConfig(radius=0.6, separation_radius=0.3)
+    alone = _flock(x, v, cfg, frames=6, device=device)
+    b = sim.ModelBuilder(gravity=(0.0, 0.0, 0.0))
+    before = b.add_particles(rng.random((200, 3)) * 2.0)
+    flock = Boids(b, x, v, cfg, mass=1.0)
+    after = b.add_particles(rng.random((80, 3)) * 2.0, alive=False)
+    b.add_particles(rng.random((50, 3)) * 2.0)
+    assert flock.start == 200 and len(before) == 200 and len(after) == 80
+    s = sim.Simulator(b.finalize(device), fps=30, substeps=2)
+    x0 = s.state.particle_x.numpy().copy()
+    s.run(6)
+    xs, vs = s.state.particle_x.numpy(), s.state.particle_v.numpy()
+    sl = slice(flock.start, flock.start + flock.count)
+    np.testing.assert_array_equal(xs[sl], alone[0])
+    np.testing.assert_array_equal(vs[sl], alone[1])
+    others = np.r_[0:200, 320:450]
+    np.testing.assert_array_equal(xs[others], x0[others])  # no force reached them
+    assert np.all(vs[others] == 0.0)
+
+
 @pytest.mark.gpu
 def test_cuda_boids_match_the_cpu(cuda_device):
     """Same neighbour order on both devices (stable grid sort, no atomics): trajectories

@@ -361,11 +361,11 @@ def boids_steer(
     """Reynolds' rules for one agent from the agents within ``radius`` (hash-grid query):
     separation (push away, weighted 1/d, inside ``separation_radius``), alignment (steer
     to the mean neighbour velocity), cohesion (steer to the neighbours' centroid), a
-    speed band, avoidance of the core's colliders and a soft home sphere. Launched over
-    every grid point in cell order (coherent neighbour reads); non-flock points return."""
-    i = grid_sorted_index(grid, wp.tid())
-    if i < bp.start or i >= bp.start + bp.count:
-        return
+    speed band, avoidance of the core's colliders and a soft home sphere. The grid holds
+    the flock's slice only (point ids are flock-local, particle = start + id); launched
+    with ``count`` threads in cell order (coherent neighbour reads)."""
+    il = grid_sorted_index(grid, wp.tid())
+    i = bp.start + il
     if alive[i] == 0:
         return
     xi = x[i]
@@ -375,9 +375,10 @@ def boids_steer(
     xsum = wp.vec3(0.0)
     n = int(0)
     r = wp.max(bp.radius, bp.separation_radius)
-    for j in wp.hash_grid_query(grid, xi, r):
-        if j == i or j < bp.start or j >= bp.start + bp.count:
+    for jl in wp.hash_grid_query(grid, xi, r):
+        if jl == il:
             continue
+        j = bp.start + jl
         if alive[j] == 0:
             continue
         d = xi - x[j]

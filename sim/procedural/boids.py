@@ -1,7 +1,8 @@
 """Flocking (Reynolds' boids) as a core Force over the engine's neighbour grid.
 
-Every substep the agents are bucketed into :class:`sim.pairs.neighbors.NeighborGrid`
-(launch-only, graph-capturable) and one kernel sums, per agent, over the agents within
+Every substep the agents (the flock's slice of the particle array, not the model's other
+particles) are bucketed into :class:`sim.pairs.neighbors.NeighborGrid` (launch-only,
+graph-capturable) and one kernel of ``count`` threads sums, per agent, over the agents within
 the neighbourhood radius: separation (away from agents closer than the separation
 radius, growing as they approach), alignment (towards the neighbours' mean velocity) and
 cohesion (towards their centroid). A speed band [min_speed, max_speed], avoidance of the
@@ -106,14 +107,17 @@ class Boids:
         p.w_bounds, p.max_accel = float(c.bounds), float(c.max_accel)
         self.params = p
         self.cell = max(c.radius, c.separation_radius)
-        n = model.particle_count
+        n = self.count  # the grid holds the flock only, not the model's other particles
         dims = 128 if n > 200_000 else (64 if n > 20_000 else 32)
         self.grid = NeighborGrid(model.device, dims=(dims, dims, dims))
         self.grid.reserve(n)
 
     def apply(self, model, state, forces) -> None:
-        self.grid.build(state.particle_x, self.cell)
-        wp.launch(K.boids_steer, dim=model.particle_count,
+        if self.count == 0:
+            return
+        x = state.particle_x[self.start:self.start + self.count]  # a view, no copy
+        self.grid.build(x, self.cell)  # grid point ids are flock-local
+        wp.launch(K.boids_steer, dim=self.count,
                   inputs=[self.grid.id, self.params, model.collider_params, model.particle_mass,
                           state.particle_x, state.particle_v, state.particle_alive],
                   outputs=[forces], device=model.device)
