@@ -56,3 +56,28 @@ def test_cuda_graph_capture_of_pair_scenes(run_scene, cuda_device, scene, overri
     assert shot.simulator.use_graph and shot.simulator._graphs
     d = shot.simulator.diagnostics()
     assert np.isfinite(d["energy"])
+
+
+def test_cuda_energy_sum_same_bits_and_tiled_energy_matches_cpu(cuda_device):
+    from sim.pairs._kernels import DeterministicSum
+
+    rng = np.random.default_rng(2)
+    n = 100_003  # > the first pass's 32,768 threads, not a multiple of anything
+    v = rng.normal(size=n) * 10.0 ** rng.uniform(-3, 3, n)
+    cpu = DeterministicSum("cpu", n)(wp.array(v, dtype=wp.float64, device="cpu"))
+    gpu = DeterministicSum(cuda_device, n)(wp.array(v, dtype=wp.float64, device=cuda_device))
+    assert gpu == cpu  # same float64 additions in the same order on both devices
+
+    m = 3000
+    x, _ = plummer_sphere(m, np.random.default_rng(0))
+    energies = {}
+    for dev in ("cpu", str(cuda_device)):
+        b = sim.ModelBuilder(gravity=(0.0, 0.0, 0.0))
+        b.add_particles(x, masses=1.0 / m)
+        f = b.add_force(Gravitation(softening=0.01, method="tiled"))
+        model = b.finalize(dev)
+        assert f.tiled_energy == model.device.is_cuda  # the tiled shape on CUDA
+        energies[dev] = f.energy(model, model.state())
+    # per-pair float32 energies may round differently on CUDA (FMA contraction); the
+    # float64 sums then differ by ~1e-7 relative at most
+    assert abs(energies[str(cuda_device)] - energies["cpu"]) < 1e-6 * abs(energies["cpu"])
