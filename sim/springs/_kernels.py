@@ -309,19 +309,37 @@ STEP_SERIAL = [_make_step_serial(bool(f & FLAG_DRAG), bool(f & FLAG_COLLIDE)) fo
 
 # -- implicit Euler (Baraff-Witkin) with conjugate gradients ------------------------------------
 @wp.func
-def spring_hessian_apply(
-    d: wp.vec3, rest_len: float, k: float, c: float, h: float, y: wp.vec3
+def spring_entry_blocks(
+    xi: wp.vec3,
+    e: int,
+    codes: wp.array[wp.int32],
+    rest: wp.array[float],
+    group_kc: wp.array[wp.vec2],
+    x: wp.array[wp.vec3],
+    h: float,
 ):
-    """H y with H = h^2 K + h C of one spring (d = x_j - x_i): K = k (u u^T + s (I - u u^T)),
-    s = max(0, 1 - L/l) (the compressive part is dropped to keep H positive semi-definite),
-    C = c u u^T."""
+    """The stencil term of spring table entry e of particle i (at xi), shared by the
+    implicit solver's setup and mat-vec: the other end j, the unit direction u, the length
+    l, s = max(0, 1 - L/l) and H = h^2 K + h C = c_uu u u^T + c_i I with
+    K = k (u u^T + s (I - u u^T)) (the compressive part dropped: H stays positive
+    semi-definite), C = c u u^T, so c_uu = h^2 k (1 - s) + h c, c_i = h^2 k s.
+    Coincident ends give u = 0 and s = c_uu = c_i = 0 (no force, no stiffness)."""
+    code = codes[e]
+    j = code >> GROUP_BITS
+    kc = group_kc[code & GROUP_MASK]
+    d = x[j] - xi
     l = wp.length(d)
-    if l <= 0.0:
-        return wp.vec3(0.0)
-    u = d / l
-    s = wp.max(0.0, 1.0 - rest_len / l)
-    uy = wp.dot(u, y)
-    return u * ((h * h * k + h * c) * uy) + (y - u * uy) * (h * h * k * s)
+    u = wp.vec3(0.0)
+    s = float(0.0)
+    c_uu = float(0.0)
+    c_i = float(0.0)
+    if l > 0.0:
+        u = d * (1.0 / l)
+        s = wp.max(0.0, 1.0 - rest[e] / l)
+        a = h * h * kc[0]
+        c_uu = a * (1.0 - s) + h * kc[1]
+        c_i = a * s
+    return j, kc, u, l, s, c_uu, c_i
 
 
 @wp.func
@@ -385,25 +403,16 @@ def bw_setup(
             D = wp.identity(n=3, dtype=float) * (mass[i] + h * drag_diag(vi, params))
             for k_ in range(count[i]):
                 e = base[i] + k_ * stride
-                code = codes[e]
-                j = code >> GROUP_BITS
-                kc = group_kc[code & GROUP_MASK]
-                d = x[j] - xi
+                j, kc, u, l, s, c_uu, c_i = spring_entry_blocks(xi, e, codes, rest, group_kc, x, h)
+                # the spring + dashpot force, and h K (v_j - v_i) (stiffness part)
                 dvj = v[j] - vi
-                l = wp.length(d)
-                if l > 0.0:
-                    u = d * (1.0 / l)
-                    s = wp.max(0.0, 1.0 - rest[e] / l)
-                    # the spring + dashpot force, and h K (v_j - v_i) (stiffness part)
-                    udv = wp.dot(u, dvj)
-                    f = f + u * (kc[0] * (l - rest[e]) + kc[1] * udv)
-                    kv = kv + (u * (udv * (1.0 - s)) + dvj * s) * (h * kc[0])
-                    a = h * h * kc[0]
-                    D = D + wp.outer(u, u) * (a * (1.0 - s) + h * kc[1]) + wp.identity(
-                        n=3, dtype=float) * (a * s)
-                    if store_hess != 0:
-                        g = u * wp.sqrt(a * (1.0 - s) + h * kc[1])
-                        hess[e] = wp.vec4(g[0], g[1], g[2], a * s)
+                udv = wp.dot(u, dvj)
+                f = f + u * (kc[0] * (l - rest[e]) + kc[1] * udv)
+                kv = kv + (u * (udv * (1.0 - s)) + dvj * s) * (h * kc[0])
+                D = D + wp.outer(u, u) * c_uu + wp.identity(n=3, dtype=float) * c_i
+                if store_hess != 0:
+                    g = u * wp.sqrt(c_uu)
+                    hess[e] = wp.vec4(g[0], g[1], g[2], c_i)
             b = (f + kv) * h
             P = wp.inverse(D)
         z = P * b
@@ -449,10 +458,9 @@ def bw_matvec(
             qi = pi * (mass[i] + h * drag_diag(v[i], params))
             for k_ in range(count[i]):
                 e = base[i] + k_ * stride
-                code = codes[e]
-                j = code >> GROUP_BITS
-                kc = group_kc[code & GROUP_MASK]
-                qi = qi + spring_hessian_apply(x[j] - xi, rest[e], kc[0], kc[1], h, pi - p[j])
+                j, kc, u, l, s, c_uu, c_i = spring_entry_blocks(xi, e, codes, rest, group_kc, x, h)
+                y = pi - p[j]
+                qi = qi + u * (c_uu * wp.dot(u, y)) + y * c_i
             val = wp.dot(pi, qi)
         q[i] = qi
     block_reduce_add(val, pq, k)
