@@ -309,8 +309,8 @@ class AdditivePoints:
         self.acc.zero_()
         vp = (proj @ view).astype(np.float32)
         inv_vp = np.linalg.inv(proj @ view).astype(np.float32)
-        dummy_f = wp.zeros(1, dtype=wp.float32, device=dev)
-        dummy_i = wp.zeros(1, dtype=wp.int32, device=dev)
+        dummy_f = fb.scratch("unused_f32", 1, wp.float32)
+        dummy_i = fb.scratch("unused_i32", 1, wp.int32)
         view_dir = -np.asarray(view[2, :3], np.float32)
         wp.launch(splat_points_additive, dim=count, inputs=[
             pts.positions, pts.radii, pts.colors,

@@ -83,6 +83,18 @@ class Framebuffer:
         self.key = wp.zeros((sh, sw), dtype=wp.int64, device=self.device)
         self._rgba8 = wp.zeros((self.height, self.width, 4), dtype=wp.uint8, device=self.device)
         self._linear = None
+        self._scratch: dict[str, wp.array] = {}
+
+    def scratch(self, name: str, n: int, dtype) -> wp.array:
+        """A device array of at least ``n`` elements kept between frames (grown by 1.5x,
+        never shrunk): per-frame stage buffers and placeholders for unused optional inputs
+        without an allocation per frame. Contents are whatever the last user left."""
+        a = self._scratch.get(name)
+        n = max(int(n), 1)
+        if a is None or a.shape[0] < n or a.dtype != dtype:
+            cap = max(n, int(1.5 * a.shape[0]) if a is not None else n)
+            a = self._scratch[name] = wp.zeros(cap, dtype=dtype, device=self.device)
+        return a
 
     @property
     def sample_width(self) -> int:

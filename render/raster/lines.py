@@ -337,15 +337,15 @@ def draw_lines(fb, lines, *, view: np.ndarray, proj: np.ndarray,
     dev = fb.device
     w, h = fb.sample_width, fb.sample_height
     mvp = (proj @ view @ np.asarray(lines.world, np.float64)).astype(np.float32)
-    a = wp.empty(n, dtype=wp.vec4, device=dev)
-    b = wp.empty(n, dtype=wp.vec4, device=dev)
+    a = fb.scratch("line_a", n, wp.vec4)  # every segment's entry is written by clip_lines
+    b = fb.scratch("line_b", n, wp.vec4)
     wp.launch(clip_lines, dim=n, inputs=[lines.points, lines.indices, wp.mat44(*mvp.ravel()), w, h,
                                          int(clip)], outputs=[a, b], device=dev)
     fb.key.fill_(KEY_CLEAR)
     wp.launch(rasterize_lines, dim=n, inputs=[a, b, int(raster)], outputs=[fb.depth, fb.key],
               device=dev)
     use = lines.colors is not None
-    cols = lines.colors if use else wp.zeros(1, dtype=wp.vec3, device=dev)
+    cols = lines.colors if use else fb.scratch("unused_vec3", 1, wp.vec3)
     wp.launch(shade_lines, dim=(h, w),
               inputs=[a, b, lines.indices, cols, 1 if use else 0, wp.vec3(*lines.color), fb.key],
               outputs=[fb.color, fb.depth], device=dev)

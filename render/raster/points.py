@@ -180,7 +180,7 @@ def draw_points(
     dev = fb.device
     fb.key.fill_(KEY_CLEAR)
     use_alive = 0 if alive is None else 1
-    alive_arr = alive if alive is not None else wp.zeros(1, dtype=wp.int32, device=dev)
+    alive_arr = alive if alive is not None else fb.scratch("unused_i32", 1, wp.int32)
     scale = float(proj[1, 1] * 0.5 * h)
     wp.launch(
         splat_points, dim=count,

@@ -98,6 +98,16 @@ class TrianglePipeline:
             self._normals[key] = hit
         return hit[1].compute(mesh.points, hit[2])
 
+    def _material_array(self, mats: list[SurfaceMaterial]) -> wp.array:
+        """The frame's material structs on the device, re-uploaded only when their packed
+        bytes change (no per-frame allocation and host-to-device copy)."""
+        key = np.array([m.numpy_value() for m in mats],
+                       dtype=SurfaceMaterial.numpy_dtype()).tobytes()
+        if getattr(self, "_materials_key", None) != key:
+            self._materials_key = key
+            self._materials = wp.array(mats, dtype=SurfaceMaterial, device=self.device)
+        return self._materials
+
     # -- the stages ------------------------------------------------------------------------
     def run(self, frame, fb, *, view, proj, lights, depth_func: DepthFunc, painter: bool,
             blend_pass: bool = True) -> None:
@@ -119,7 +129,7 @@ class TrianglePipeline:
             self._binder = TextureBinder(dev)
         # texture ids into the frame's packed textures (uploaded once while unchanged)
         self._textures = self._binder.bind([frame.material(n) for n in names], mats)
-        self.materials = wp.array(mats, dtype=SurfaceMaterial, device=dev)
+        self.materials = self._material_array(mats)
         self._any_blended = any(s.blended for s in mats)
         inst = [1 if m.instances is None else int(m.instances.shape[0]) for m in meshes]
         nv = sum(m.points.shape[0] * k for m, k in zip(meshes, inst))
