@@ -190,6 +190,33 @@ def test_checkpoint_resume_is_bit_identical(tmp_path):
         np.testing.assert_array_equal(arr, b.state.to_numpy()[name], err_msg=name)
 
 
+def test_32_emitters_have_disjoint_ids_and_a_33rd_is_an_error(tmp_path):
+    """Ids are emitter index << 26 | serial in an int32: the 32 allowed emitters keep
+    their own id blocks; one more is refused (API and scene file), never aliased."""
+    import render
+    from render.scene import SceneError
+    from sim.procedural.emitters import MAX_EMITTERS
+
+    assert MAX_EMITTERS == 32
+    s, ems = _sim([EmitterConfig(name=f"e{k}", rate=60.0, capacity=4, lifetime=5.0)
+                   for k in range(MAX_EMITTERS)])
+    s.step_frame()
+    ids = s.state.extra["particle_id"].numpy()
+    for k, em in enumerate(ems):
+        got = ids[em.start:em.start + em.capacity][_alive(s, em)]
+        assert len(got) == 2 and np.all(got >> 26 == k) and np.all(got >= 0)
+    b = sim.ModelBuilder()
+    for k in range(MAX_EMITTERS):
+        Emitter(b, EmitterConfig(name=f"e{k}", capacity=1))
+    with pytest.raises(ValueError, match="at most 32 emitters"):
+        Emitter(b, EmitterConfig(name="one_too_many", capacity=1))
+    p = tmp_path / "many.toml"
+    p.write_text("version = 1\n" + "".join(f'[[emitters]]\nname = "e{k}"\ncapacity = 1\n'
+                                           for k in range(MAX_EMITTERS + 1)))
+    with pytest.raises(SceneError, match=r"emitters\[32\].*at most 32"):
+        render.load(p, device="cpu")
+
+
 def test_scene_errors_name_the_key(tmp_path):
     import render
     from render.scene import SceneError

@@ -20,7 +20,8 @@ Overflow (requests beyond the free slots) is counted on the device and reported 
 the pool. Per-particle arrays shared by all emitters live in ``state.extra``:
 ``particle_lifetime`` [s], ``particle_size`` (radius [m]), ``particle_opacity``,
 ``particle_birth_color`` and ``particle_id`` (stable ids for USD: emitter index << 26 plus
-the emission serial number).
+the emission serial number modulo 2^26; hence at most ``MAX_EMITTERS`` = 32 emitters per
+model, an error beyond).
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ from . import _kernels as K
 SHAPES = {"point": K.SHAPE_POINT, "disk": K.SHAPE_DISK, "sphere": K.SHAPE_SPHERE,
           "mesh": K.SHAPE_MESH}
 EVENTS = {"none": K.EVENT_NONE, "apex": K.EVENT_APEX, "death": K.EVENT_DEATH}
+MAX_EMITTERS = 32  # particle ids are int32: emitter index << 26 | 26-bit serial
 EXTRA_KEYS = ("particle_lifetime", "particle_size", "particle_opacity",
               "particle_birth_color", "particle_id")
 
@@ -156,6 +158,11 @@ class Emitter:
         taken = getattr(builder, "_procedural_emitters", 0)  # per builder: runs repeat
         if index is None:
             index = taken
+        if not 0 <= int(index) < MAX_EMITTERS:
+            raise ValueError(
+                f"emitter '{c.name}': index {index} out of range; at most {MAX_EMITTERS} "
+                f"emitters per model (stable particle ids are int32: the emitter index in "
+                f"the top 5 bits, the emission serial in the low 26)")
         builder._procedural_emitters = max(taken, index + 1)
         self.index = int(index)
         self.capacity = int(c.capacity)
@@ -230,7 +237,7 @@ class Emitter:
         p.inherit = float(c.inherit)
         p.gravity = wp.vec3(*model.gravity)
         p.subframe = 1 if c.subframe else 0
-        p.id_base = (self.index & 31) << 26
+        p.id_base = self.index << 26  # index < MAX_EMITTERS (checked): ids never collide
         if c.shape == "mesh":
             pts = np.asarray(c.mesh_points, np.float32).reshape(-1, 3)
             tri = np.asarray(c.mesh_indices, np.int32).reshape(-1, 3)
