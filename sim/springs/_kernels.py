@@ -30,6 +30,7 @@ from sim.core._kernels import (
     GuardParams,
     advance_time,
     collide,
+    finish_particle,
     guard_check,
     local_force,
 )
@@ -212,8 +213,13 @@ def step_semi_implicit(
     f = fo
     if has_other != 2:
         f = f + spring_gather(tid, x, v, base, count, stride, codes, rest, group_kc, x_in, v_in)
-    # (the epilogue is written out in both step kernels: a @wp.func taking the collider
-    # struct by value costs a ~700 B copy per particle on the CPU)
+    # The epilogue stays written out in both fused step kernels instead of calling the
+    # core's finish_particle: that runs the full guard check (isfinite of x and v) on every
+    # particle, this one only when a NaN-safe speed test fails, and skips collide() without
+    # colliders. Measured (CPU, this machine, 96^2 cloth + ground + sphere, median of 9):
+    # finish_particle made the step 15% slower (serial 0.62 vs 0.54 ms, gather 0.93 vs
+    # 0.85 ms); the extra time is the unconditional guard check, not the struct copy (the
+    # same with collide() + guard_check() inlined).
     a = params.gravity + f * w
     if flags & FLAG_DRAG != 0:
         a = (local_force(v, mass[tid], params) + f) * w
@@ -293,6 +299,7 @@ def _make_step_serial(has_drag: bool, has_colliders: bool):
         x_new = x + v_new * dt
         if wp.static(has_colliders):
             x_new, v_new = collide(x_new, v_new, radius[tid], colliders)
+        # (not finish_particle: see step_semi_implicit)
         # NaN-safe (comparisons with NaN are false); x stays finite while v does
         ms = guard.max_speed
         if not (wp.length_sq(v_new) <= ms * ms):
@@ -586,10 +593,9 @@ def bw_finish(
         v_out[tid] = v
         return
     v_new = v + dv[tid]
-    x_new, v_new = collide(x + v_new * h, v_new, radius[tid], colliders)
-    ms = guard.max_speed
-    if not (wp.length_sq(v_new) <= ms * ms):  # NaN-safe; x stays finite while v does
-        guard_check(tid, x_new, v_new, substep, guard)
+    # the shared epilogue: its full guard check per particle is noise next to the CG solve
+    x_new, v_new = finish_particle(tid, x + v_new * h, v_new, radius[tid], colliders, guard,
+                                   substep)
     x_out[tid] = x_new
     v_out[tid] = v_new
 
