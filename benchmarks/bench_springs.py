@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import ast
 import importlib.util
-import math
 from pathlib import Path
 
 import numpy as np
@@ -59,7 +58,8 @@ class NumpyCloth:
 
     def __init__(self, model) -> None:
         s = sim.find_springs(model)
-        self.i, self.j = s.spring_indices[:, 0].astype(np.int64), s.spring_indices[:, 1].astype(np.int64)
+        self.i = s.spring_indices[:, 0].astype(np.int64)
+        self.j = s.spring_indices[:, 1].astype(np.int64)
         self.rest, self.k, self.c = s.rest_length, s.stiffness, s.damping
         self.x = model.particle_x0.numpy().copy()
         self.v = model.particle_v0.numpy().copy()
@@ -125,7 +125,7 @@ def bench_springs(b: Bench) -> None:
         pair = [model.state(), None]
         pair[1] = model.state(share_with=pair[0])
 
-        def step():
+        def step(solver=solver, pair=pair):
             solver.step(pair[0], pair[1], dt)
             pair.reverse()
 
@@ -133,7 +133,7 @@ def bench_springs(b: Bench) -> None:
         ref = None
         if dim <= 256 or b.smoke:
             npc = NumpyCloth(model)
-            ref = b.time_host(lambda: npc.step(dt), repeat=3 if dim >= 256 else None)
+            ref = b.time_host(lambda npc=npc: npc.step(dt), repeat=3 if dim >= 256 else None)
         extra = {"particles_per_s": n / t.median, "springs": ns}
         if cuda:
             nbytes = BYTES_PER_PARTICLE * n + BYTES_PER_SPRING_END * 2 * ns

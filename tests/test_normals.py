@@ -45,7 +45,8 @@ def test_face_normals_cross_product(device):
     rng = np.random.default_rng(1)
     pts = rng.normal(size=(30, 3)).astype(np.float32)
     tris = rng.integers(0, 30, size=(40, 3)).astype(np.int32)
-    tris = tris[(tris[:, 0] != tris[:, 1]) & (tris[:, 1] != tris[:, 2]) & (tris[:, 0] != tris[:, 2])]
+    tris = tris[(tris[:, 0] != tris[:, 1]) & (tris[:, 1] != tris[:, 2])
+                & (tris[:, 0] != tris[:, 2])]
     p = wp.array(pts, dtype=wp.vec3, device=device)
     i = wp.array(tris.reshape(-1), dtype=wp.int32, device=device)
     out = wp.zeros(len(tris), dtype=wp.vec3, device=device)
@@ -55,7 +56,8 @@ def test_face_normals_cross_product(device):
     face_normals(p, i, out)
     np.testing.assert_allclose(np.linalg.norm(out.numpy(), axis=1), 1.0, atol=1e-6)
     # counter-clockwise in the xy plane faces +z
-    q = wp.array(np.array([[0, 0, 0], [2, 0, 0], [0, 3, 0]], np.float32), dtype=wp.vec3, device=device)
+    q = wp.array(np.array([[0, 0, 0], [2, 0, 0], [0, 3, 0]], np.float32), dtype=wp.vec3,
+                 device=device)
     o = wp.zeros(1, dtype=wp.vec3, device=device)
     face_normals(q, wp.array([0, 1, 2], dtype=wp.int32, device=device), o)
     np.testing.assert_allclose(o.numpy()[0], [0, 0, 1], atol=1e-7)

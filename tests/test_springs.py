@@ -19,7 +19,8 @@ def two_mass(m1=1.0, m2=3.0, k=100.0, c=0.0, stretch=0.2):
 
 
 def record(model, solver_name, fps, substeps, frames, probe, **opts):
-    s = sim.Simulator(model, sim.make_solver(solver_name, model, **opts), fps=fps, substeps=substeps)
+    s = sim.Simulator(model, sim.make_solver(solver_name, model, **opts), fps=fps,
+                      substeps=substeps)
     out = []
     for _ in range(frames):
         s.step_frame()
@@ -102,7 +103,7 @@ def exact_explicit_limit(model):
     w = model.particle_inv_mass.numpy().astype(np.float64)
     n = len(x)
     K = np.zeros((3 * n, 3 * n))
-    for (i, j), k, L in zip(sp.spring_indices, sp.stiffness, sp.rest_length):
+    for (i, j), k, L in zip(sp.spring_indices, sp.stiffness, sp.rest_length, strict=True):
         d = x[j] - x[i]
         l = np.linalg.norm(d)
         u = d / l
@@ -200,6 +201,7 @@ def test_cpu_single_pass_matches_gather_path():
 
     (xa, va), (xb, vb) = run(True), run(False)
     np.testing.assert_allclose(xa, xb, atol=1e-5)
+    np.testing.assert_allclose(va, vb, atol=3e-4)  # measured 3e-5 (|v| ~ 0.3 m/s)
     xe, _ = run(False, "ell")  # the CUDA table layout gives the same bits as CSR
     assert np.array_equal(xe, xb)
     assert np.abs(xa - run(True)[0]).max() == 0.0  # deterministic
@@ -512,9 +514,9 @@ def test_wave_moving_source_travels():
     """The source circles the centre: after 1 s the largest heights sit near its position
     (path radius 0.6 m, angle 1 rad)."""
     b = sim.ModelBuilder()
-    body = sim.add_wave_surface(b, size=(2.0, 2.0), resolution=41, speed=1.0, damping=0.5,
-                                drop_rate=0.0, source_amplitude=20.0, source_frequency=3.0,
-                                source_path_radius=0.6, source_path_speed=1.0)
+    sim.add_wave_surface(b, size=(2.0, 2.0), resolution=41, speed=1.0, damping=0.5,
+                         drop_rate=0.0, source_amplitude=20.0, source_frequency=3.0,
+                         source_path_radius=0.6, source_path_speed=1.0)
     model = b.finalize("cpu")
     s = sim.Simulator(model, fps=30, substeps=1)
     s.run(30)  # t = 1 s: the source is at angle 1 rad

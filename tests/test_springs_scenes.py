@@ -146,7 +146,8 @@ def test_checkpoint_resume_is_bit_exact(tmp_path, name):
     b = render.load(f"scenes/{name}.toml", overrides=SCENES[name], device="cpu")
     b.simulator.load_checkpoint(path)
     b.simulator.run(3)
-    assert np.array_equal(a.simulator.state.particle_x.numpy(), b.simulator.state.particle_x.numpy())
+    assert np.array_equal(a.simulator.state.particle_x.numpy(),
+                          b.simulator.state.particle_x.numpy())
 
 
 # CUDA vs CPU after 3 frames: the CUDA paths sum the same forces in another order (gather

@@ -17,7 +17,13 @@ from .builders import (
     grid_triangles,
     mesh_edges,
 )
-from .normals import NormalWeighting, VertexNormals, face_normals, vertex_normals, vertex_triangle_csr
+from .normals import (
+    NormalWeighting,
+    VertexNormals,
+    face_normals,
+    vertex_normals,
+    vertex_triangle_csr,
+)
 from .repulsion import SelfRepulsion, add_self_repulsion
 from .solver import SolverImplicitSprings, SolverSprings
 from .springs import Springs, find_springs, springs_of

@@ -103,7 +103,8 @@ def accumulate_springs(
     forces: wp.array[wp.vec3],
 ):
     i = wp.tid()
-    forces[i] = forces[i] + spring_gather(i, x[i], v[i], base, count, stride, codes, rest, group_kc, x, v)
+    forces[i] = forces[i] + spring_gather(i, x[i], v[i], base, count, stride, codes, rest,
+                                          group_kc, x, v)
 
 
 @wp.kernel
@@ -280,7 +281,8 @@ def _make_step_serial(has_drag: bool, has_colliders: bool):
         for e in range(up_offsets[tid], up_offsets[tid + 1]):
             code = up_codes[e]
             j = code >> GROUP_BITS
-            fe = spring_pair_force(x_in[j] - x, v_in[j] - v, up_rest[e], group_kc[code & GROUP_MASK])
+            fe = spring_pair_force(x_in[j] - x, v_in[j] - v, up_rest[e],
+                                   group_kc[code & GROUP_MASK])
             fs = fs + fe
             f_acc[j] = f_acc[j] - fe
         w = inv_mass[tid]

@@ -229,7 +229,7 @@ def add_soft_lattice(
     nx, ny, nz = (int(r) for r in resolution)
     if min(nx, ny, nz) < 2:
         raise ValueError("lattice resolution must be at least 2 per axis")
-    axes = [np.linspace(lo, lo + s, n) for lo, s, n in zip(lower, size, (nx, ny, nz))]
+    axes = [np.linspace(lo, lo + s, n) for lo, s, n in zip(lower, size, (nx, ny, nz), strict=True)]
     x = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
     idx, pinned_g = _add_block(builder, x, mass, list(pinned), radius, color, velocity)
     g = np.arange(nx * ny * nz).reshape(nx, ny, nz) + idx.start
@@ -382,6 +382,7 @@ class KinematicDriver:
                   outputs=[state.particle_x, state.particle_v], device=model.device)
 
 
-def add_kinematic_driver(builder, indices, offset: Callable[[float], np.ndarray]) -> KinematicDriver:
+def add_kinematic_driver(builder, indices,
+                         offset: Callable[[float], np.ndarray]) -> KinematicDriver:
     """Register a :class:`KinematicDriver` for ``indices`` on ``builder``."""
     return builder.add_controller(KinematicDriver(indices, offset))

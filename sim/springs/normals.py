@@ -33,7 +33,8 @@ import enum
 import numpy as np
 import warp as wp
 
-__all__ = ["NormalWeighting", "VertexNormals", "face_normals", "vertex_normals", "vertex_triangle_csr"]
+__all__ = ["NormalWeighting", "VertexNormals", "face_normals", "vertex_normals",
+           "vertex_triangle_csr"]
 
 
 class NormalWeighting(enum.IntEnum):

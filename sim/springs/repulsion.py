@@ -34,9 +34,11 @@ class SelfRepulsion:
                  damping: float = 0.0) -> None:
         if not thickness > 0 or stiffness < 0 or damping < 0:
             raise ValueError("self-repulsion needs thickness > 0, stiffness >= 0, damping >= 0")
-        self.members = np.unique(np.concatenate([np.asarray(list(p), np.int64).reshape(-1)
-                                                 for p in particles])) if particles else np.zeros(0, np.int64)
-        self.thickness, self.stiffness, self.damping = float(thickness), float(stiffness), float(damping)
+        self.members = (np.unique(np.concatenate([np.asarray(list(p), np.int64).reshape(-1)
+                                                  for p in particles]))
+                        if particles else np.zeros(0, np.int64))
+        self.thickness, self.stiffness = float(thickness), float(stiffness)
+        self.damping = float(damping)
 
     def finalize(self, model) -> None:
         n = model.particle_count
@@ -45,7 +47,8 @@ class SelfRepulsion:
         self.member = wp.array(m, dtype=wp.int32, device=model.device)
         # a hash table of ~8 cells per member (128^3 for >= 260k members): the build clears
         # the whole table, so a small body must not pay for 2M cells
-        side = int(min(128, max(8, 2 ** math.ceil(math.log2(2.0 * max(1, self.members.size) ** (1 / 3))))))
+        cells = 2.0 * max(1, self.members.size) ** (1 / 3)  # per side
+        side = int(min(128, max(8, 2 ** math.ceil(math.log2(cells)))))
         self.grid = NeighborGrid(model.device, dims=(side, side, side))
         self.grid.reserve(n)
         w = model.particle_inv_mass.numpy()[self.members]

@@ -80,7 +80,8 @@ class Springs:
             raise ValueError("spring stiffness and damping must be finite and >= 0")
         if rest_length is not None and (np.any(~np.isfinite(rest)) or np.any(rest < 0)):
             raise ValueError("spring rest lengths must be finite and >= 0")
-        for lst, arr in zip((self._i, self._j, self._k, self._c, self._rest), (i, j, k, c, rest)):
+        for lst, arr in zip((self._i, self._j, self._k, self._c, self._rest), (i, j, k, c, rest),
+                            strict=True):
             lst.append(np.array(arr))
         start = self._count
         self._count += n
@@ -90,7 +91,9 @@ class Springs:
     def finalize(self, model) -> None:
         self.model = model
         n = model.particle_count
-        cat = (lambda parts, dt: np.concatenate(parts).astype(dt) if parts else np.zeros(0, dt))
+        def cat(parts, dt):
+            return np.concatenate(parts).astype(dt) if parts else np.zeros(0, dt)
+
         i, j = cat(self._i, np.int64), cat(self._j, np.int64)
         k, c, rest = cat(self._k, np.float64), cat(self._c, np.float64), cat(self._rest, np.float64)
         if i.size and (min(i.min(), j.min()) < 0 or max(i.max(), j.max()) >= n):

@@ -33,7 +33,8 @@ class WaveSurface:
         speed: Wave speed c [m/s]. damping: gamma [1/s].
         drop_rate: Mean drops per second (Poisson, seeded: the same seed gives the same
             drops). Every drop is applied: drop d of a frame lands in internal step
-            d % steps, so a step takes several at high rates. drop_strength: Downward velocity kick [m/s] at a drop's centre.
+            d % steps, so a step takes several at high rates.
+        drop_strength: Downward velocity kick [m/s] at a drop's centre.
         drop_radius: Gaussian radius of a drop [m].
         source_amplitude: Forcing [m/s^2] of the moving source (0: none), oscillating at
             source_frequency [Hz] and moving on a circle of source_path_radius [m] around
@@ -54,9 +55,11 @@ class WaveSurface:
         self.speed, self.damping = float(speed), float(damping)
         self.drop_rate, self.drop_strength = float(drop_rate), float(drop_strength)
         self.drop_radius = float(drop_radius)
-        self.source_amplitude, self.source_frequency = float(source_amplitude), float(source_frequency)
+        self.source_amplitude = float(source_amplitude)
+        self.source_frequency = float(source_frequency)
         self.source_radius = float(source_radius)
-        self.source_path_radius, self.source_path_speed = float(source_path_radius), float(source_path_speed)
+        self.source_path_radius = float(source_path_radius)
+        self.source_path_speed = float(source_path_speed)
         self.seed = int(seed)
         self.key = f"{name}_u"
         self.max_dt = 0.5 * self.spacing / self.speed
