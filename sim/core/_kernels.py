@@ -147,14 +147,16 @@ def collide(x: wp.vec3, v: wp.vec3, radius: float, colliders: ColliderParams):
 
 @wp.func
 def guard_check(tid: int, x: wp.vec3, v: wp.vec3, substep: int, guard: GuardParams):
-    bad = int(0)
+    # one compare on the fast path: NaN or Inf anywhere in x or v makes t NaN, and NaN fails
+    # every comparison, so only a bad particle reaches the full classification
+    t = wp.length_sq(v) + 0.0 * (x[0] + x[1] + x[2])
+    if t <= guard.max_speed * guard.max_speed:
+        return
+    bad = int(GUARD_SPEED)
     if not (wp.isfinite(x) and wp.isfinite(v)):
         bad = GUARD_NAN
-    elif wp.length_sq(v) > guard.max_speed * guard.max_speed:
-        bad = GUARD_SPEED
-    if bad != 0:
-        key = (wp.int64(substep) << wp.int64(34)) | (wp.int64(tid) << wp.int64(2)) | wp.int64(bad)
-        wp.atomic_min(guard.flags, 0, key)
+    key = (wp.int64(substep) << wp.int64(34)) | (wp.int64(tid) << wp.int64(2)) | wp.int64(bad)
+    wp.atomic_min(guard.flags, 0, key)
 
 
 @wp.func
