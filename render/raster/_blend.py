@@ -163,17 +163,21 @@ def blend_sort_keys(
     sz: wp.array[wp.vec3],
     flags: wp.array[wp.int32],
     blended_flag: int,
+    unused_flag: int,
     # Out:
     keys_out: wp.array[float],
     order_out: wp.array[wp.int32],
 ):
     """Sort keys that keep opaque triangles first in their draw order (a stable sort of
-    equal keys) and put blended ones after them, farthest first (minus the mean depth)."""
+    equal keys) and put blended ones after them, farthest first (minus the mean depth);
+    unused capacity slots last."""
     t = wp.tid()
     k = float(-2.0)  # noqa: UP018 (a typed, mutable Warp local)
     if (flags[t] & blended_flag) != 0:
         z = sz[t]
         k = -(z[0] + z[1] + z[2]) / 3.0
+    if (flags[t] & unused_flag) != 0:
+        k = 1.0e30
     keys_out[t] = k
     order_out[t] = t
 

@@ -28,6 +28,7 @@ FLAG_BACK = wp.constant(1)  # back-facing triangle drawn two-sided
 FLAG_BLENDED = wp.constant(2)
 FLAG_DEAD = wp.constant(4)  # culled or covers no sample
 FLAG_SWAP = wp.constant(8)  # vertices 1 and 2 swapped in setup (positive area for edges)
+FLAG_UNUSED = wp.constant(32)  # a slot past this frame's clipped-triangle count (capacity)
 
 # depth test functions (glDepthFunc)
 DEPTH_NEVER = wp.constant(0)
@@ -274,6 +275,7 @@ def clip_triangles(
     clip: wp.array[wp.vec4],
     counts: wp.array[wp.int32],
     offsets: wp.array[wp.int32],  # inclusive scan of counts
+    capacity: int,  # clipped triangles the outputs hold; later ones are dropped (overflow)
     # Out (3 rows per clipped triangle, in primitive order):
     pos_out: wp.array[wp.vec4],
     bary_out: wp.array[wp.vec3],
@@ -282,9 +284,10 @@ def clip_triangles(
     """Emit the clipped triangles (a fan of the clipped polygon) in primitive order."""
     t = wp.tid()
     cnt = counts[t]
-    if cnt == 0:
-        return
     o = offsets[t] - cnt
+    cnt = wp.min(cnt, capacity - o)
+    if cnt <= 0:
+        return
     tri = tris[t]
     c0, c1, c2 = clip[tri[0]], clip[tri[1]], clip[tri[2]]
     codes = outcode(c0) | outcode(c1) | outcode(c2)
@@ -334,6 +337,8 @@ def setup_triangles(
     materials: wp.array[SurfaceMaterial],
     width: int,
     height: int,
+    clip_offsets: wp.array[wp.int32],  # inclusive scan of the clip counts: the last is the total
+    triangle_count: int,
     # Out:
     sx_out: wp.array[wp.vec3i],  # window x of the vertices [1/256 px]
     sy_out: wp.array[wp.vec3i],
@@ -343,8 +348,19 @@ def setup_triangles(
     bbox_out: wp.array[wp.vec4i],  # inclusive pixel bounds x0, y0, x1, y1
     flags_out: wp.array[wp.int32],
 ):
-    """Perspective divide, viewport, sub-pixel snap, signed area, back-face cull, bbox."""
+    """Perspective divide, viewport, sub-pixel snap, signed area, back-face cull, bbox.
+    Slots past the frame's clipped-triangle count (the buffers are sized by capacity, not by
+    a host read of the count) become dead, unused triangles."""
     t = wp.tid()
+    if t >= clip_offsets[triangle_count - 1]:
+        sx_out[t] = wp.vec3i(0)
+        sy_out[t] = wp.vec3i(0)
+        sz_out[t] = wp.vec3(1.0)
+        siw_out[t] = wp.vec3(0.0)
+        inv_area_out[t] = 0.0
+        bbox_out[t] = wp.vec4i(1, 1, 0, 0)
+        flags_out[t] = FLAG_DEAD | FLAG_UNUSED
+        return
     m = materials[tri_material[src[t]]]
     xs, ys = wp.vec3i(), wp.vec3i()
     zs, iw = wp.vec3(), wp.vec3()
@@ -394,14 +410,19 @@ def setup_triangles(
 @wp.kernel
 def depth_sort_keys(
     sz: wp.array[wp.vec3],
+    flags: wp.array[wp.int32],
     # Out:
     keys_out: wp.array[float],
     order_out: wp.array[wp.int32],
 ):
-    """Painter's algorithm: sort key = minus the mean window depth (far first)."""
+    """Painter's algorithm: sort key = minus the mean window depth (far first); unused
+    capacity slots sort after every triangle."""
     t = wp.tid()
     z = sz[t]
-    keys_out[t] = -(z[0] + z[1] + z[2]) / 3.0
+    k = -(z[0] + z[1] + z[2]) / 3.0
+    if (flags[t] & FLAG_UNUSED) != 0:
+        k = 1.0e30
+    keys_out[t] = k
     order_out[t] = t
 
 
@@ -475,6 +496,7 @@ def bin_triangles(
     counts: wp.array[wp.int32],
     offsets: wp.array[wp.int32],  # inclusive scan of counts
     tiles_x: int,
+    capacity: int,  # pairs the outputs hold; later ones are dropped (overflow)
     # Out:
     tile_key_out: wp.array[wp.int32],
     tri_out: wp.array[wp.int32],
@@ -482,35 +504,57 @@ def bin_triangles(
     """(tile, triangle) pairs in draw order; a stable sort by tile keeps that order."""
     s = wp.tid()
     cnt = counts[s]
-    if cnt == 0:
+    o = offsets[s] - cnt
+    if cnt == 0 or o >= capacity:
         return
     t = order[s]
     b = bbox[t]
     xs, ys = sx[t], sy[t]
-    o = offsets[s] - cnt
     for ty in range(b[1] / TILE, b[3] / TILE + 1):
         p0, p1 = row_span(xs, ys, b, ty)
         if p1 >= p0:
             for tx in range(p0 / TILE, p1 / TILE + 1):
-                tile_key_out[o] = ty * tiles_x + tx
-                tri_out[o] = t
+                if o < capacity:
+                    tile_key_out[o] = ty * tiles_x + tx
+                    tri_out[o] = t
                 o += 1
 
 
 @wp.kernel
 def tile_ranges(
     keys: wp.array[wp.int32],
-    count: int,
+    tile_offsets: wp.array[wp.int32],  # inclusive scan of the tile counts
+    last: int,  # index of the total in tile_offsets
+    capacity: int,
     # Out:
     start_out: wp.array[wp.int32],
     end_out: wp.array[wp.int32],
 ):
+    """Each tile's range in the sorted pairs (the first ``count`` of ``capacity``)."""
     i = wp.tid()
+    count = wp.min(tile_offsets[last], capacity)
+    if i >= count:
+        return
     k = keys[i]
     if i == 0 or keys[i - 1] != k:
         start_out[k] = i
     if i == count - 1 or keys[i + 1] != k:
         end_out[k] = i + 1
+
+
+@wp.kernel
+def record_needed(
+    clip_offsets: wp.array[wp.int32],
+    triangle_count: int,
+    tile_offsets: wp.array[wp.int32],
+    clip_capacity: int,
+    # Out:
+    needed_out: wp.array[wp.int32],
+):
+    """The buffer sizes this frame needed (clipped triangles, tile pairs), for the host to
+    compare with the capacities when it next reads back anyway."""
+    needed_out[0] = clip_offsets[triangle_count - 1]
+    needed_out[1] = tile_offsets[clip_capacity - 1]
 
 
 # -- rasterization ----------------------------------------------------------------------------

@@ -124,7 +124,12 @@ class Rasterizer:
         return fb
 
     def render_device(self, frame: Frame) -> wp.array:
-        """Draw and resolve; the sRGB RGBA8 image stays on the device (H, W, 4)."""
+        """Draw and resolve; the sRGB RGBA8 image stays on the device (H, W, 4).
+
+        No host sync on CUDA: a frame whose clipped triangles or tile pairs outgrew the
+        buffers (a sudden jump in geometry) comes out incomplete, and the buffers grow for
+        the next frame; :meth:`render` checks and redraws such a frame. The CPU always
+        draws every frame complete."""
         return self.draw(frame).resolve()
 
     def render(self, frame: Frame) -> np.ndarray:
@@ -132,4 +137,11 @@ class Rasterizer:
 
         Always a fresh array: on the CPU ``wp.array.numpy()`` is a view of the framebuffer,
         which the next frame overwrites while a writer thread may still hold this one."""
-        return self.render_device(frame).numpy().copy()
+        image = self.render_device(frame).numpy().copy()
+        # the copy synchronised: the triangle stages' needed buffer sizes are on the host
+        # now (CUDA; the CPU checks inside each frame). A frame that ran short is redrawn.
+        for _ in range(4):
+            if self.triangles is None or not self.triangles.check_capacity(wait=True):
+                break
+            image = self.render_device(frame).numpy().copy()
+        return image

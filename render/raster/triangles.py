@@ -2,8 +2,14 @@
 
 :class:`TrianglePipeline` gathers every mesh of a Frame (each instance of each mesh) into
 one batch of vertices and triangles in draw order, then runs the stages of
-``_pipeline.py``. Two host reads per frame (the clipped-triangle count and the tile-pair
-count, needed to size the radix sort); everything else stays on the device.
+``_pipeline.py``. No host reads in the steady state: the buffers after the clip stage
+(clipped triangles, tile pairs and their radix sorts) are sized by capacities with headroom,
+set by one host read on the first frame; each frame the device records what it needed, and
+the host compares that with the capacities where it reads anyway (every frame on the CPU,
+whose launches are synchronous; on CUDA at the next frame if its copy has landed, and after
+:meth:`render.raster.Rasterizer.render`'s image copy). A frame that ran short is drawn again
+with grown buffers (on CUDA, ``Rasterizer.render`` does; ``render_device`` leaves it to the
+next frame), a frame needing far less shrinks them.
 """
 
 from __future__ import annotations
@@ -82,7 +88,12 @@ class TrianglePipeline:
         # always, painter); "ordered": every sample walks its whole tile list (reference)
         self.visibility = "keyed"
         self.small_area = V.SMALL_AREA if self.device.is_cuda else 1 << 30
-        self.stats: dict[str, int] = {}
+        # CUDA: capacities checked lazily (no host sync per frame); the CPU checks inside
+        # every frame (its launches are synchronous, the read costs nothing)
+        self.lazy_check = self.device.is_cuda
+        self._capacity: tuple[int, int] | None = None  # (clipped triangles, tile pairs)
+        self._pending = None
+        self._stats_nt: int | None = None
 
     # -- vertex normals when a mesh has none: the engine's normals module ------------------
     def _mesh_normals(self, mesh) -> wp.array:
@@ -114,6 +125,7 @@ class TrianglePipeline:
         """Opaque meshes of ``frame`` into ``fb`` (depth + color); keeps what the blend pass
         needs. Call :meth:`blend` after lines and points for blended materials."""
         self._blend_ready = False
+        self._stats_nt = None
         self._depth_func = int(DepthFunc.ALWAYS if painter else depth_func)
         meshes = [m for m in frame.meshes if m.indices.shape[0] >= 3 and m.points.shape[0] > 0]
         if not meshes:
@@ -182,53 +194,111 @@ class TrianglePipeline:
                       device=dev)
             voff += v * k
             toff += t * k
-        self._clip_and_setup(nt, tris, clip, tmat)
-        self._bin(painter)
-        self._rasterize(fb, depth_func, painter)
         self._mapping_inputs = (mpos, mnrm, wtan)
-        self._surface = self._make_surface(tris, tmat, wpos, wnrm, base, lit, uv)
-        self._shade(fb)
-        self._blend_ready = True
+        # buffers after the clip stage are sized by capacities, not by host reads of this
+        # frame's counts; the device records what it needed (see check_capacity)
+        self.check_capacity(wait=False)  # a late frame's counts: grow before drawing
+        sized = self._capacity is not None
+        for _ in range(8):
+            self._clip_and_setup(nt, tris, clip, tmat)
+            self._bin(painter)
+            self._rasterize(fb, depth_func, painter)
+            self._surface = self._make_surface(tris, tmat, wpos, wnrm, base, lit, uv)
+            self._shade(fb)
+            self._blend_ready = True
+            # the first frame, and every frame on the CPU (synchronous launches: reading
+            # 8 bytes costs no sync), check at once and redo the stages when a buffer was
+            # short; on CUDA the steady state checks lazily (next frame, or Rasterizer.render)
+            if sized and self.lazy_check:
+                break
+            if not self.check_capacity(wait=True):
+                break
+            fb.clear(frame.background)  # the mesh stages are the first after the clear
+
+    # -- capacities ------------------------------------------------------------------------
+    def _grow(self, needed_clip: int, needed_pairs: int) -> None:
+        """Capacities with 12.5 % headroom over what a frame needed (never smaller)."""
+        cap_c, cap_p = self._capacity or (0, 0)
+        if needed_clip > cap_c or cap_c == 0:
+            cap_c = needed_clip + needed_clip // 8 + 64
+        if needed_pairs > cap_p or (cap_p == 0 and needed_clip == 0):
+            cap_p = needed_pairs + needed_pairs // 8 + 256
+        self._capacity = (cap_c, cap_p)
+
+    def check_capacity(self, *, wait: bool) -> bool:
+        """Compare the last frame's needed buffer sizes with the capacities and grow them.
+
+        Returns True when that frame ran short (some clipped triangles or tile pairs were
+        dropped: it must be drawn again). With ``wait`` False, a frame whose counts have not
+        reached the host yet (CUDA) is left for a later check; no host sync either way
+        unless ``wait``."""
+        if self._pending is None:
+            return False
+        host, event, caps = self._pending
+        if event is not None:
+            if not wait and not event.is_complete:
+                return False
+            wp.synchronize_event(event)
+        self._pending = None
+        need = host.numpy() if self.device.is_cuda else self._needed.numpy()
+        nc, npairs = int(need[0]), int(need[1])
+        self._last_needed = (nc, npairs)
+        if nc <= caps[0] and npairs <= caps[1]:
+            # far too large (a heavier frame before): shrink, so the sorts stay near the
+            # real counts; no redraw needed
+            cap_c, cap_p = self._capacity
+            if 2 * (nc + 64) < cap_c or 2 * (npairs + 256) < cap_p:
+                self._capacity = (min(cap_c, nc + nc // 8 + 64),
+                                  min(cap_p, npairs + npairs // 8 + 256))
+            return False
+        self._grow(nc, npairs)
+        return True
+
+    @property
+    def stats(self) -> dict[str, int]:
+        """Triangles, clipped triangles and tile pairs of the last frame (a host read)."""
+        if self._stats_nt is None:
+            return {}
+        need = self._needed.numpy()
+        return {"triangles": self._stats_nt, "clipped": int(need[0]),
+                "tile_pairs": int(need[1])}
 
     def _clip_and_setup(self, nt, tris, clip, tmat) -> None:
         P, dev = self.pool, self.device
         counts, offs = P.get("clip_counts", nt, wp.int32), P.get("clip_offsets", nt, wp.int32)
         wp.launch(K.count_clipped, dim=nt, inputs=[tris, clip], outputs=[counts], device=dev)
         wp.utils.array_scan(counts[:nt], offs[:nt], inclusive=True)
-        nc = int(offs[nt - 1:nt].numpy()[0])  # host read 1 of 2
-        self.clipped = nc
-        self.stats = {"triangles": nt, "clipped": nc}
-        if nc == 0:
-            return
+        if self._capacity is None:  # first frame: sized by a host read, once
+            self._grow(int(offs[nt - 1:nt].numpy()[0]), 0)
+        nc = self._capacity[0]
+        self.clipped, self._nt, self._clip_offs = nc, nt, offs
+        self._stats_nt = nt
         self.cpos, self.cbary = P.get("cpos", 3 * nc, wp.vec4), P.get("cbary", 3 * nc, wp.vec3)
         self.csrc = P.get("csrc", nc, wp.int32)
-        wp.launch(K.clip_triangles, dim=nt, inputs=[tris, clip, counts, offs],
+        wp.launch(K.clip_triangles, dim=nt, inputs=[tris, clip, counts, offs, nc],
                   outputs=[self.cpos, self.cbary, self.csrc], device=dev)
         self.sx, self.sy = P.get("sx", nc, wp.vec3i), P.get("sy", nc, wp.vec3i)
         self.sz, self.siw = P.get("sz", nc, wp.vec3), P.get("siw", nc, wp.vec3)
         self.inv_area = P.get("inv_area", nc, wp.float32)
         self.bbox, self.flags = P.get("bbox", nc, wp.vec4i), P.get("flags", nc, wp.int32)
         wp.launch(K.setup_triangles, dim=nc,
-                  inputs=[self.cpos, self.csrc, tmat, self.materials, self.width, self.height],
+                  inputs=[self.cpos, self.csrc, tmat, self.materials, self.width, self.height,
+                          offs, nt],
                   outputs=[self.sx, self.sy, self.sz, self.siw, self.inv_area, self.bbox,
                            self.flags], device=dev)
 
     def _bin(self, painter: bool) -> None:
-        P, dev, nc = self.pool, self.device, self.clipped
-        self.pairs = 0
-        self._key_mode = None
-        if nc == 0:
-            return
+        P, dev, nc = self.pool, self.device, self.clipped  # nc: the clip capacity
         order = P.get("order", 2 * nc, wp.int32)
         if painter:
             keys = P.get("depth_keys", 2 * nc, wp.float32)
-            wp.launch(K.depth_sort_keys, dim=nc, inputs=[self.sz], outputs=[keys, order],
-                      device=dev)
+            wp.launch(K.depth_sort_keys, dim=nc, inputs=[self.sz, self.flags],
+                      outputs=[keys, order], device=dev)
             wp.utils.radix_sort_pairs(keys, order, nc)
         elif self._any_blended:  # blended triangles after the opaque ones, back to front
             keys = P.get("depth_keys", 2 * nc, wp.float32)
             wp.launch(blend_sort_keys, dim=nc, inputs=[self.sz, self.flags,
-                                                       int(K.FLAG_BLENDED)],
+                                                       int(K.FLAG_BLENDED), int(K.FLAG_UNUSED)],
                       outputs=[keys, order], device=dev)
             wp.utils.radix_sort_pairs(keys, order, nc)
         else:
@@ -255,43 +325,58 @@ class TrianglePipeline:
         wp.launch(K.count_tiles, dim=nc, inputs=[order, self.bbox, self.flags, self.sx, self.sy],
                   outputs=[counts], device=dev)
         wp.utils.array_scan(counts[:nc], offs[:nc], inclusive=True)
-        npairs = int(offs[nc - 1:nc].numpy()[0])  # host read 2 of 2
+        if self._capacity[1] == 0:  # first frame: sized by a host read, once
+            self._grow(0, int(offs[nc - 1:nc].numpy()[0]))
+        npairs = self._capacity[1]
         self.pairs = npairs
-        self.stats["tile_pairs"] = npairs
         self.tile_start = P.get("tile_start", self.tile_count, wp.int32)
         self.tile_end = P.get("tile_end", self.tile_count, wp.int32)
         self.tile_start.zero_()
         self.tile_end.zero_()
-        if npairs == 0:
-            return
         tkeys = P.get("tile_keys", 2 * npairs, wp.int32)
         self.tile_tris = P.get("tile_tris", 2 * npairs, wp.int32)
+        # unused pairs keep the last tile's key: the stable sort leaves them after every
+        # real pair, and tile_ranges stops at the real count
+        tkeys[:npairs].fill_(self.tile_count - 1)
         wp.launch(K.bin_triangles, dim=nc,
                   inputs=[order, self.bbox, self.flags, self.sx, self.sy, counts, offs,
-                          self.tiles_x],
+                          self.tiles_x, npairs],
                   outputs=[tkeys, self.tile_tris], device=dev)
         bits = max(1, int(self.tile_count - 1).bit_length())
         wp.utils.radix_sort_pairs(tkeys, self.tile_tris, npairs, 0, bits)  # stable
-        wp.launch(K.tile_ranges, dim=npairs, inputs=[tkeys, npairs],
+        wp.launch(K.tile_ranges, dim=npairs, inputs=[tkeys, offs, nc - 1, npairs],
                   outputs=[self.tile_start, self.tile_end], device=dev)
+        self._record_needed(offs)
+
+    def _record_needed(self, tile_offs) -> None:
+        """What this frame needed, on the device (and, on CUDA, copied to pinned host memory
+        without waiting): read by :meth:`check_capacity`."""
+        dev = self.device
+        if getattr(self, "_needed", None) is None:
+            self._needed = wp.zeros(2, dtype=wp.int32, device=dev)
+            self._needed_host = wp.zeros(2, dtype=wp.int32, device="cpu",
+                                         pinned=dev.is_cuda)
+        wp.launch(K.record_needed, dim=1,
+                  inputs=[self._clip_offs, self._nt, tile_offs, self.clipped],
+                  outputs=[self._needed], device=dev)
+        event = None
+        if dev.is_cuda:
+            wp.copy(self._needed_host, self._needed)
+            event = wp.record_event()
+        self._pending = (self._needed_host, event, self._capacity)
 
     def _rasterize(self, fb, depth_func: DepthFunc, painter: bool) -> None:
         self.vis.fill_(-1)
-        if self.clipped == 0:
-            return
         if self._key_mode is not None:
             fb.key.fill_(V.KEY_NONE)
             wp.launch(V.rasterize_small, dim=self.clipped,
                       inputs=[self.bbox, self.flags, self.sx, self.sy, self.sz, self.inv_area,
                               self.rank, self._key_mode], outputs=[fb.key], device=self.device)
-            tiles = self.tile_tris if self.pairs else self.tile_start
             wp.launch(V.rasterize_tiles_keyed, dim=self.tile_count * int(K.TILE) ** 2,
-                      inputs=[self.tile_start, self.tile_end, tiles, self.tiles_x,
+                      inputs=[self.tile_start, self.tile_end, self.tile_tris, self.tiles_x,
                               self.width, self.height, self.sx, self.sy, self.sz, self.inv_area,
                               self.flags, self.rank, self.order, self._key_mode, fb.key],
                       outputs=[fb.depth, self.vis], device=self.device)
-            return
-        if self.pairs == 0:
             return
         func = self._depth_func
         wp.launch(K.rasterize_tiles, dim=self.tile_count * int(K.TILE) ** 2,
@@ -311,8 +396,6 @@ class TrianglePipeline:
         return s
 
     def _shade(self, fb) -> None:
-        if self.clipped == 0:
-            return
         eye, ortho, view_dir, lights = self._cam
         wp.launch(K.shade_fragments, dim=(self.height, self.width),
                   inputs=[self.vis, self._surface, self.materials, lights, eye, ortho, view_dir],
@@ -320,9 +403,7 @@ class TrianglePipeline:
 
     def blend(self, fb) -> None:
         """The blend pass over blended triangles (after lines and points)."""
-        if not self._blend_ready or self.pairs == 0:
-            return
-        if not self._any_blended:
+        if not self._blend_ready or not self._any_blended:
             return
         eye, ortho, view_dir, lights = self._cam
         func = self._depth_func
@@ -354,7 +435,7 @@ def clip_triangles_homogeneous(clip: np.ndarray, *, device="cpu"):
     pos = wp.zeros(max(3 * nc, 1), dtype=wp.vec4, device=device)
     bary = wp.zeros(max(3 * nc, 1), dtype=wp.vec3, device=device)
     src = wp.zeros(max(nc, 1), dtype=wp.int32, device=device)
-    wp.launch(K.clip_triangles, dim=nt, inputs=[tris, verts, counts, offs],
+    wp.launch(K.clip_triangles, dim=nt, inputs=[tris, verts, counts, offs, nc],
               outputs=[pos, bary, src], device=device)
     return (pos.numpy()[:3 * nc].reshape(-1, 3, 4), bary.numpy()[:3 * nc].reshape(-1, 3, 3),
             src.numpy()[:nc])

@@ -1,0 +1,123 @@
+"""Steady-state buffers of the triangle pipeline: capacities instead of per-frame host reads.
+
+A pipeline sized by one frame must draw a heavier frame exactly as a fresh one does (grown
+buffers, stages redone), shrink again for a light frame, and in the lazy mode that CUDA uses
+read nothing back while drawing; ``Rasterizer.render`` then redraws a frame that ran short.
+Material structs are uploaded once while unchanged."""
+
+import numpy as np
+import pytest
+import warp as wp
+
+from render.frame import Camera, Frame, Material, MeshDrawable, Shading
+from render.raster import Rasterizer
+
+W, H = 64, 48
+
+
+def tri_soup(n: int, seed: int, *, size=6.0, z=(-4.0, 4.0)):
+    """n random triangles, some larger than a tile (binned on CUDA), some crossing near."""
+    rng = np.random.default_rng(seed)
+    c = rng.uniform([-3.0, -2.0, z[0]], [3.0, 2.0, z[1]], (n, 1, 3))
+    pts = (c + rng.uniform(-1.0, 1.0, (n, 3, 3)) * rng.uniform(0.1, size / 6, (n, 1, 1)))
+    cols = np.repeat(rng.uniform(0.1, 1.0, (n, 3)), 3, axis=0)
+    return pts.reshape(-1, 3).astype(np.float32), cols.astype(np.float32)
+
+
+def frame_of(n: int, seed: int, *, blended=False, kd=(1.0, 1.0, 1.0)):
+    pts, cols = tri_soup(n, seed)
+    mat = Material("m", shading=Shading.UNLIT, cull_backfaces=False, kd=kd,
+                   alpha=0.5 if blended else 1.0,
+                   blend=("SRC_ALPHA", "ONE_MINUS_SRC_ALPHA") if blended else None)
+    mesh = MeshDrawable("soup", wp.array(pts, dtype=wp.vec3, device="cpu"),
+                        wp.array(np.arange(len(pts), dtype=np.int32), dtype=wp.int32,
+                                 device="cpu"),
+                        normals=wp.array(np.tile([0.0, 0.0, 1.0], (len(pts), 1)),
+                                         dtype=wp.vec3, device="cpu"),
+                        colors=wp.array(cols, dtype=wp.vec3, device="cpu"), material="m")
+    # the camera sits inside the soup: the near plane cuts triangles (clip stage grows them)
+    cam = Camera(eye=(0.0, 0.0, 3.0), target=(0.0, 0.0, 0.0), up=(0.0, 1.0, 0.0),
+                 fov_y=np.deg2rad(60.0), near=0.5, far=20.0)
+    return Frame(0, 0.0, cam, [], {"m": mat}, meshes=[mesh], background=(0.1, 0.2, 0.3),
+                 device="cpu")
+
+
+def fresh(frame, **kw):
+    return Rasterizer(W, H, **kw).render(frame)
+
+
+@pytest.mark.parametrize("hs,blended,small_area", [("zbuffer", False, None),
+                                                   ("zbuffer", False, 16),
+                                                   ("painter", False, 16),
+                                                   ("zbuffer", True, 16)])
+def test_heavier_frame_grows_buffers_and_matches_a_fresh_pipeline(hs, blended, small_area):
+    light, heavy = frame_of(6, 1, blended=blended), frame_of(600, 2, blended=blended)
+    r = Rasterizer(W, H, hidden_surface=hs)
+    r.render(light)
+    if small_area is not None:  # CUDA's split: large triangles are binned into tiles
+        r.triangles.small_area = small_area
+    caps0 = r.triangles._capacity
+    ref = Rasterizer(W, H, hidden_surface=hs)  # its first frame: sized by a host read
+    ref._framebuffer("cpu")
+    ref.triangles.small_area = r.triangles.small_area
+    want = ref.render(heavy)
+    need = ref.triangles.stats
+    z = heavy.meshes[0].points.numpy()[:, 2].reshape(-1, 3)
+    assert np.sum((z.max(1) > 2.5) & (z.min(1) < 2.5)) > 10  # the near plane (z = 2.5) cuts
+    assert need["clipped"] > caps0[0]  # the light frame's capacity was too small
+    if small_area is not None:
+        assert need["tile_pairs"] > caps0[1]
+    r.draw(heavy)  # the CPU checks inside the frame and redoes the short stages
+    np.testing.assert_array_equal(r.fb.resolve().numpy(), want)
+    caps1 = r.triangles._capacity
+    assert caps1[0] >= need["clipped"] and caps1[1] >= need["tile_pairs"]
+    # a light frame again: far too large buffers shrink, and the image is still exact
+    np.testing.assert_array_equal(r.render(light), fresh(light, hidden_surface=hs))
+    assert r.triangles._capacity[0] < caps1[0]
+
+
+def test_lazy_mode_reads_nothing_back_and_render_redraws_a_short_frame(monkeypatch):
+    light, heavy = frame_of(6, 3), frame_of(300, 4)
+    want = fresh(heavy)
+    r = Rasterizer(W, H)
+    r.render(light)
+    r.triangles.lazy_check = True  # what CUDA does: no host read while drawing
+    reads = []
+    numpy = wp.array.numpy
+    monkeypatch.setattr(wp.array, "numpy", lambda a: reads.append(a.shape) or numpy(a))
+    r.draw(heavy)
+    assert reads == []  # the steady state: launches only
+    monkeypatch.setattr(wp.array, "numpy", numpy)
+    short = r.fb.resolve()
+    assert not np.array_equal(short.numpy(), want)  # buffers ran short: triangles dropped
+    np.testing.assert_array_equal(r.render(heavy), want)  # render() checks and redraws
+    monkeypatch.setattr(wp.array, "numpy", lambda a: reads.append(a.shape) or numpy(a))
+    r.draw(heavy)  # grown: the next lazy frame is complete, still without reads
+    assert reads == []
+    monkeypatch.setattr(wp.array, "numpy", numpy)
+    np.testing.assert_array_equal(r.fb.resolve().numpy(), want)
+
+
+def test_first_frame_with_every_triangle_clipped_away():
+    f = frame_of(20, 5)
+    f.camera = Camera(eye=(0.0, 0.0, 30.0), target=(0.0, 0.0, 40.0), up=(0.0, 1.0, 0.0),
+                      near=0.5, far=5.0)  # looking away: nothing survives the clip stage
+    r = Rasterizer(W, H)
+    img = r.render(f)
+    bg = np.round(np.array([0.1, 0.2, 0.3]) ** (1 / 2.2) * 255)
+    assert np.all(np.abs(img[..., :3].astype(int) - bg) <= 8)
+    assert r.triangles.stats["clipped"] == 0
+
+
+def test_material_structs_upload_once_while_unchanged():
+    f = frame_of(40, 6)
+    r = Rasterizer(W, H)
+    a = r.render(f)
+    arr = r.triangles.materials
+    np.testing.assert_array_equal(r.render(f), a)
+    assert r.triangles.materials is arr  # same device array: no per-frame upload
+    f.materials["m"].kd = (0.5, 0.5, 0.5)  # unlit with vertex colors: kd unused, but a
+    f.materials["m"].shading = Shading.FLAT  # change of shading re-uploads
+    b = r.render(f)
+    assert r.triangles.materials is not arr
+    np.testing.assert_array_equal(b, fresh(f))
