@@ -24,7 +24,7 @@ import numpy as np
 import warp as wp
 
 from ._shading import BlendEquation, BlendFactor, Lights, SurfaceMaterial, shade
-from .points import pixel_ray, ray_sphere
+from .points import impostor_bbox, pixel_ray, ray_sphere
 
 F_ZERO = wp.constant(int(BlendFactor.ZERO))
 F_ONE = wp.constant(int(BlendFactor.ONE))
@@ -239,18 +239,9 @@ def splat_points_additive(
         fs = wp.vec4(material.blend_color[3])
     elif material.src_factor == F_ZERO:
         return
-    cx = (clip[0] / w * 0.5 + 0.5) * float(width)
-    cy = (0.5 - clip[1] / w * 0.5) * float(height)
-    rpx = r * radius_scale
-    if ortho == 0:
-        rpx = rpx / w
-    rpx = wp.min(rpx * 1.25 + 1.0, max_radius_px)
-    x0 = wp.max(int(wp.floor(cx - rpx)), 0)
-    x1 = wp.min(int(wp.ceil(cx + rpx)), width - 1)
-    y0 = wp.max(int(wp.floor(cy - rpx)), 0)
-    y1 = wp.min(int(wp.ceil(cy + rpx)), height - 1)
-    for y in range(y0, y1 + 1):
-        for x in range(x0, x1 + 1):
+    b = impostor_bbox(clip, r, radius_scale, ortho, width, height, max_radius_px)
+    for y in range(b[1], b[3] + 1):
+        for x in range(b[0], b[2] + 1):
             o, d = pixel_ray(float(x) + 0.5, float(y) + 0.5, float(width), float(height),
                               inv_vp)
             t = ray_sphere(o, d, c, r)
@@ -365,19 +356,10 @@ def setup_blended_points(
     w = clip[3]
     if w <= 0.0:
         return
-    cx = (clip[0] / w * 0.5 + 0.5) * float(width)
-    cy = (0.5 - clip[1] / w * 0.5) * float(height)
-    rpx = radii[pid] * radius_scale
-    if ortho == 0:
-        rpx = rpx / w
-    rpx = wp.min(rpx * 1.25 + 1.0, max_radius_px)
-    x0 = wp.max(int(wp.floor(cx - rpx)), 0)
-    x1 = wp.min(int(wp.ceil(cx + rpx)), width - 1)
-    y0 = wp.max(int(wp.floor(cy - rpx)), 0)
-    y1 = wp.min(int(wp.ceil(cy + rpx)), height - 1)
-    if x1 < x0 or y1 < y0:
+    b = impostor_bbox(clip, radii[pid], radius_scale, ortho, width, height, max_radius_px)
+    if b[2] < b[0] or b[3] < b[1]:
         return
-    bbox_out[i] = wp.vec4i(x0, y0, x1, y1)
+    bbox_out[i] = b
     key_out[i] = -(0.5 * clip[2] / w + 0.5)
 
 

@@ -3,7 +3,9 @@
 transform_vertices -> assemble_triangles -> count_clipped / clip_triangles ->
 setup_triangles (with cull_backface) -> [depth_sort_keys: painter] -> count_tiles /
 bin_triangles / tile_ranges -> rasterize_tiles (edge functions, top-left rule, z-buffer)
--> shade_fragments -> blend_fragments.
+-> shade_fragments -> blend_fragments; the z-buffer passes over the tile lists
+(``rasterize_tiles``, ``rasterize_tiles_keyed``) and the per-triangle one are in
+``_visibility.py``.
 
 Determinism: coverage is decided on integer edge functions of vertices snapped to 1/256
 pixel, so every device makes the same coverage decisions and shared edges are hit exactly
@@ -613,49 +615,21 @@ def tile_pixel(tid: int, tiles_x: int):
     return tile, tx * TILE + local % TILE, ty * TILE + local / TILE
 
 
-@wp.kernel
-def rasterize_tiles(
-    # Bins:
-    tile_start: wp.array[wp.int32],
-    tile_end: wp.array[wp.int32],
-    tile_tris: wp.array[wp.int32],
-    tiles_x: int,
-    width: int,
-    height: int,
-    # Triangles:
-    sx: wp.array[wp.vec3i],
-    sy: wp.array[wp.vec3i],
-    sz: wp.array[wp.vec3],
-    inv_area: wp.array[float],
-    flags: wp.array[wp.int32],
-    depth_func: int,
-    # Buffers (in/out):
-    depth: wp.array2d[float],
-    vis_out: wp.array2d[wp.int32],
-):
-    """Coverage and the z-buffer for opaque triangles: each sample walks its tile's list in
-    draw order and keeps the fragment passing the depth test last (the visibility buffer)."""
-    tile, x, y = tile_pixel(wp.tid(), tiles_x)
-    if x >= width or y >= height:
-        return
+@wp.func
+def tile_sample(tid: int, tiles_x: int, width: int, height: int):
+    """(tile, x, y, px, py, in_image) of thread ``tid`` of a tile-ordered launch: its tile,
+    pixel, sample centre in edge-function units, and whether the pixel is inside the image
+    (the last row and column of tiles overhang it)."""
+    tile, x, y = tile_pixel(tid, tiles_x)
     px = wp.int64(x * SUBPIXEL + HALF_SUBPIXEL)
     py = wp.int64(y * SUBPIXEL + HALF_SUBPIXEL)
-    zbuf = depth[y, x]
-    best = int(-1)
-    for i in range(tile_start[tile], tile_end[tile]):
-        t = tile_tris[i]
-        if (flags[t] & FLAG_BLENDED) != 0:
-            continue
-        inside, e0, e1, e2 = coverage(sx[t], sy[t], px, py)
-        if inside:
-            zt = sz[t]
-            z = (float(e0) * zt[0] + float(e1) * zt[1] + float(e2) * zt[2]) * inv_area[t]
-            if depth_test(depth_func, z, zbuf):
-                zbuf = z
-                best = t
-    vis_out[y, x] = best
-    if best >= 0:
-        depth[y, x] = zbuf
+    return tile, x, y, px, py, x < width and y < height
+
+
+@wp.func
+def edge_depth(zt: wp.vec3, e0: wp.int64, e1: wp.int64, e2: wp.int64, inv_area: float):
+    """Window depth at a sample from its edge values (linear in window space)."""
+    return (float(e0) * zt[0] + float(e1) * zt[1] + float(e2) * zt[2]) * inv_area
 
 
 # -- fragment stage ---------------------------------------------------------------------------
@@ -781,11 +755,9 @@ def blend_fragments(
 ):
     """The blend stage: blended triangles in draw order, depth-tested against everything
     drawn before, shaded per fragment and combined by the material's blend equation."""
-    tile, x, y = tile_pixel(wp.tid(), tiles_x)
-    if x >= width or y >= height:
+    tile, x, y, px, py, in_image = tile_sample(wp.tid(), tiles_x, width, height)
+    if not in_image:
         return
-    px = wp.int64(x * SUBPIXEL + HALF_SUBPIXEL)
-    py = wp.int64(y * SUBPIXEL + HALF_SUBPIXEL)
     zbuf = depth[y, x]
     dst = color[y, x]
     for i in range(tile_start[tile], tile_end[tile]):
@@ -794,8 +766,7 @@ def blend_fragments(
             continue
         inside, e0, e1, e2 = coverage(surface.sx[t], surface.sy[t], px, py)
         if inside:
-            zt = sz[t]
-            z = (float(e0) * zt[0] + float(e1) * zt[1] + float(e2) * zt[2]) * surface.inv_area[t]
+            z = edge_depth(sz[t], e0, e1, e2, surface.inv_area[t])
             if depth_test(depth_func, z, zbuf):
                 src, m = fragment_color(surface, t, float(e0), float(e1), float(e2), materials,
                                         lights, eye, ortho, view_dir)

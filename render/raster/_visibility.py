@@ -12,7 +12,9 @@ where rank is the triangle's position in draw order. A minimum does not depend o
 it is taken in, so two paths can share the work and give the same bits as one sequential
 pass: ``rasterize_small`` (one thread per small triangle, 64-bit integer ``atomic_min``: the
 many-tiny-triangles regime, no binning) and ``rasterize_tiles_keyed`` (one thread per sample
-over its tile's list of large triangles, then the min with the small pass's key).
+over its tile's list of large triangles, then the min with the small pass's key). The other
+depth tests take ``rasterize_tiles``: every sample walks its whole tile list in draw order.
+Both tile passes share one walk, ``walk_tile``.
 """
 
 from __future__ import annotations
@@ -20,13 +22,14 @@ from __future__ import annotations
 import warp as wp
 
 from ._pipeline import (FLAG_BLENDED, FLAG_DEAD, HALF_SUBPIXEL, SUBPIXEL, coverage,
-                        tile_pixel)
+                        depth_test, edge_depth, tile_sample)
 
 wp.set_module_options({"enable_backward": False})  # no gradients: half the compile time
 
 KEY_LESS = wp.constant(0)
 KEY_LEQUAL = wp.constant(1)
 KEY_LAST = wp.constant(2)
+KEY_ORDERED = wp.constant(-1)  # walk_tile without keys: the sequential depth test
 FLAG_SMALL = wp.constant(16)  # opaque triangle drawn by rasterize_small (not binned)
 SMALL_AREA = 256  # CUDA: bounding boxes up to 256 samples go the small path, larger ones
 # are binned (one thread looping over a huge box would stall its warp); on the CPU every
@@ -114,9 +117,83 @@ def rasterize_small(
             px = wp.int64(x * SUBPIXEL + HALF_SUBPIXEL)
             inside, e0, e1, e2 = coverage(xs, ys, px, py)
             if inside:
-                z = (float(e0) * zt[0] + float(e1) * zt[1] + float(e2) * zt[2]) * ia
+                z = edge_depth(zt, e0, e1, e2, ia)
                 if passes_clear(z, mode):
                     wp.atomic_min(key, y, x, depth_key(z, r, mode))
+
+
+@wp.func
+def walk_tile(
+    begin: int,
+    end: int,
+    tile_tris: wp.array[wp.int32],
+    sx: wp.array[wp.vec3i],
+    sy: wp.array[wp.vec3i],
+    sz: wp.array[wp.vec3],
+    inv_area: wp.array[float],
+    flags: wp.array[wp.int32],
+    rank: wp.array[wp.int32],
+    px: wp.int64,
+    py: wp.int64,
+    mode: int,
+    depth_func: int,
+    zbuf: float,
+    best_key: wp.int64,
+):
+    """One sample's walk over the opaque triangles of its tile list [begin, end), in draw
+    order. ``mode`` KEY_ORDERED: the sequential depth test ``depth_func`` against ``zbuf``;
+    returns (the last triangle passing it or -1, its depth). A KEY_* mode: the minimum of
+    ``best_key`` and the covering triangles' visibility keys, returned third."""
+    best = int(-1)
+    for i in range(begin, end):
+        t = tile_tris[i]
+        if (flags[t] & FLAG_BLENDED) != 0:
+            continue
+        inside, e0, e1, e2 = coverage(sx[t], sy[t], px, py)
+        if inside:
+            z = edge_depth(sz[t], e0, e1, e2, inv_area[t])
+            if mode == KEY_ORDERED:
+                if depth_test(depth_func, z, zbuf):
+                    zbuf = z
+                    best = t
+            elif passes_clear(z, mode):
+                k = depth_key(z, rank[t], mode)
+                if k < best_key:
+                    best_key = k
+    return best, zbuf, best_key
+
+
+@wp.kernel
+def rasterize_tiles(
+    # Bins:
+    tile_start: wp.array[wp.int32],
+    tile_end: wp.array[wp.int32],
+    tile_tris: wp.array[wp.int32],
+    tiles_x: int,
+    width: int,
+    height: int,
+    # Triangles:
+    sx: wp.array[wp.vec3i],
+    sy: wp.array[wp.vec3i],
+    sz: wp.array[wp.vec3],
+    inv_area: wp.array[float],
+    flags: wp.array[wp.int32],
+    depth_func: int,
+    # Buffers (in/out):
+    depth: wp.array2d[float],
+    vis_out: wp.array2d[wp.int32],
+):
+    """Coverage and the z-buffer for opaque triangles: each sample walks its tile's list in
+    draw order and keeps the fragment passing the depth test last (the visibility buffer)."""
+    tile, x, y, px, py, in_image = tile_sample(wp.tid(), tiles_x, width, height)
+    if not in_image:
+        return
+    best, zbuf, unused = walk_tile(tile_start[tile], tile_end[tile], tile_tris, sx, sy, sz,
+                                   inv_area, flags, flags, px, py, KEY_ORDERED, depth_func,
+                                   depth[y, x], KEY_NONE)
+    vis_out[y, x] = best
+    if best >= 0:
+        depth[y, x] = zbuf
 
 
 @wp.kernel
@@ -144,29 +221,16 @@ def rasterize_tiles_keyed(
 ):
     """Large opaque triangles of the sample's tile, then the min with the small pass: the
     winner goes to the visibility buffer, its exact depth to the depth buffer."""
-    tile, x, y = tile_pixel(wp.tid(), tiles_x)
-    if x >= width or y >= height:
+    tile, x, y, px, py, in_image = tile_sample(wp.tid(), tiles_x, width, height)
+    if not in_image:
         return
-    px = wp.int64(x * SUBPIXEL + HALF_SUBPIXEL)
-    py = wp.int64(y * SUBPIXEL + HALF_SUBPIXEL)
-    best = key[y, x]
-    for i in range(tile_start[tile], tile_end[tile]):
-        t = tile_tris[i]
-        if (flags[t] & FLAG_BLENDED) != 0:
-            continue
-        inside, e0, e1, e2 = coverage(sx[t], sy[t], px, py)
-        if inside:
-            zt = sz[t]
-            z = (float(e0) * zt[0] + float(e1) * zt[1] + float(e2) * zt[2]) * inv_area[t]
-            if passes_clear(z, mode):
-                k = depth_key(z, rank[t], mode)
-                if k < best:
-                    best = k
+    unused_t, unused_z, best = walk_tile(tile_start[tile], tile_end[tile], tile_tris, sx, sy,
+                                         sz, inv_area, flags, rank, px, py, mode, 0, 1.0,
+                                         key[y, x])
     if best == KEY_NONE:
         vis_out[y, x] = -1
         return
     t = order[key_rank(best, mode)]
     inside, e0, e1, e2 = coverage(sx[t], sy[t], px, py)
-    zt = sz[t]
     vis_out[y, x] = t
-    depth_out[y, x] = (float(e0) * zt[0] + float(e1) * zt[1] + float(e2) * zt[2]) * inv_area[t]
+    depth_out[y, x] = edge_depth(sz[t], e0, e1, e2, inv_area[t])

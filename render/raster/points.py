@@ -57,6 +57,28 @@ def ray_sphere(o: wp.vec3, d: wp.vec3, c: wp.vec3, r: float):
 
 
 @wp.func
+def impostor_bbox(clip: wp.vec4, r: float, radius_scale: float, ortho: int, width: int,
+                  height: int, max_radius_px: float):
+    """Inclusive pixel bounds (x0, y0, x1, y1) of the screen footprint of a sphere of radius
+    ``r`` whose centre has clip coordinates ``clip`` (w > 0): the projected radius (r / w
+    scaled under perspective) widened conservatively (x 1.25 + 1 px; the ray test decides
+    the pixels), capped at ``max_radius_px``, clamped to the image (x1 < x0 or y1 < y0: off
+    screen). Shared by the opaque, additive and blended impostor passes."""
+    w = clip[3]
+    cx = (clip[0] / w * 0.5 + 0.5) * float(width)
+    cy = (0.5 - clip[1] / w * 0.5) * float(height)
+    rpx = r * radius_scale
+    if ortho == 0:
+        rpx = rpx / w
+    rpx = wp.min(rpx * 1.25 + 1.0, max_radius_px)
+    x0 = wp.max(int(wp.floor(cx - rpx)), 0)
+    x1 = wp.min(int(wp.ceil(cx + rpx)), width - 1)
+    y0 = wp.max(int(wp.floor(cy - rpx)), 0)
+    y1 = wp.min(int(wp.ceil(cy + rpx)), height - 1)
+    return wp.vec4i(x0, y0, x1, y1)
+
+
+@wp.func
 def window_depth(p: wp.vec3, vp: wp.mat44):
     clip = vp * wp.vec4(p[0], p[1], p[2], 1.0)
     return 0.5 * clip[2] / clip[3] + 0.5
@@ -93,18 +115,9 @@ def splat_points(
     w = clip[3]
     if w <= 0.0:
         return
-    cx = (clip[0] / w * 0.5 + 0.5) * float(width)
-    cy = (0.5 - clip[1] / w * 0.5) * float(height)
-    rpx = r * radius_scale
-    if ortho == 0:
-        rpx = rpx / w
-    rpx = wp.min(rpx * 1.25 + 1.0, max_radius_px)
-    x0 = wp.max(int(wp.floor(cx - rpx)), 0)
-    x1 = wp.min(int(wp.ceil(cx + rpx)), width - 1)
-    y0 = wp.max(int(wp.floor(cy - rpx)), 0)
-    y1 = wp.min(int(wp.ceil(cy + rpx)), height - 1)
-    for y in range(y0, y1 + 1):
-        for x in range(x0, x1 + 1):
+    b = impostor_bbox(clip, r, radius_scale, ortho, width, height, max_radius_px)
+    for y in range(b[1], b[3] + 1):
+        for x in range(b[0], b[2] + 1):
             o, d = pixel_ray(float(x) + 0.5, float(y) + 0.5, float(width), float(height), inv_vp)
             t = ray_sphere(o, d, c, r)
             if t >= 0.0:

@@ -379,7 +379,7 @@ class TrianglePipeline:
                       outputs=[fb.depth, self.vis], device=self.device)
             return
         func = self._depth_func
-        wp.launch(K.rasterize_tiles, dim=self.tile_count * int(K.TILE) ** 2,
+        wp.launch(V.rasterize_tiles, dim=self.tile_count * int(K.TILE) ** 2,
                   inputs=[self.tile_start, self.tile_end, self.tile_tris, self.tiles_x,
                           self.width, self.height, self.sx, self.sy, self.sz, self.inv_area,
                           self.flags, func],
