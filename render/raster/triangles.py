@@ -361,8 +361,8 @@ class TrianglePipeline:
                   outputs=[self._needed], device=dev)
         event = None
         if dev.is_cuda:
-            wp.copy(self._needed_host, self._needed)
-            event = wp.record_event()
+            wp.copy(self._needed_host, self._needed)  # async into pinned memory
+            event = wp.get_stream(dev).record_event()
         self._pending = (self._needed_host, event, self._capacity)
 
     def _rasterize(self, fb, depth_func: DepthFunc, painter: bool) -> None:
