@@ -90,11 +90,16 @@ def test_lazy_mode_reads_nothing_back_and_render_redraws_a_short_frame(monkeypat
     monkeypatch.setattr(wp.array, "numpy", numpy)
     short = r.fb.resolve()
     assert not np.array_equal(short.numpy(), want)  # buffers ran short: triangles dropped
-    np.testing.assert_array_equal(r.render(heavy), want)  # render() checks and redraws
-    monkeypatch.setattr(wp.array, "numpy", lambda a: reads.append(a.shape) or numpy(a))
-    r.draw(heavy)  # grown: the next lazy frame is complete, still without reads
-    assert reads == []
-    monkeypatch.setattr(wp.array, "numpy", numpy)
+    r2 = Rasterizer(W, H)
+    r2.render(light)
+    r2.triangles.lazy_check = True
+    np.testing.assert_array_equal(r2.render(heavy), want)  # render() checks and redraws
+    r.draw(heavy)  # takes the short frame's recorded counts at its start and grows
+    np.testing.assert_array_equal(r.fb.resolve().numpy(), want)
+    monkeypatch.setattr(wp.array, "numpy", lambda a: reads.append(a) or numpy(a))
+    r.draw(heavy)  # steady state: the only read is of the recorded counts (on CUDA their
+    monkeypatch.setattr(wp.array, "numpy", numpy)  # pinned copy, taken once landed)
+    assert len(reads) == 1 and reads[0] is r.triangles._needed
     np.testing.assert_array_equal(r.fb.resolve().numpy(), want)
 
 
@@ -121,3 +126,46 @@ def test_material_structs_upload_once_while_unchanged():
     b = r.render(f)
     assert r.triangles.materials is not arr
     np.testing.assert_array_equal(b, fresh(f))
+
+
+def smoke_frame(n: int, seed: int):
+    """n translucent particles (alpha-blended: sorted, binned into tiles, composited)."""
+    from render.frame import PointSetDrawable
+
+    rng = np.random.default_rng(seed)
+    f = frame_of(4, seed)
+    f.materials["smoke"] = Material("smoke", blend=("SRC_ALPHA", "ONE_MINUS_SRC_ALPHA"),
+                                    alpha=0.4)
+    arr = lambda a, dt: wp.array(np.asarray(a, np.float32), dtype=dt, device="cpu")
+    f.points = [PointSetDrawable("smoke", arr(rng.uniform([-2, -1.5, -2], [2, 1.5, 1], (n, 3)),
+                                              wp.vec3),
+                                 arr(rng.uniform(0.1, 0.5, n), wp.float32),
+                                 arr(rng.uniform(0.2, 1.0, (n, 3)), wp.vec3), material="smoke")]
+    return f
+
+
+def test_blended_points_grow_their_tile_pairs(monkeypatch):
+    light, heavy = smoke_frame(3, 7), smoke_frame(400, 8)
+    want = fresh(heavy)
+    r = Rasterizer(W, H)
+    r.render(light)
+    cap0 = r._blended_points._capacity
+    r.draw(heavy)  # the CPU reads the count before binning: complete at once
+    np.testing.assert_array_equal(r.fb.resolve().numpy(), want)
+    assert r._blended_points._capacity > cap0
+    # lazy (CUDA's mode): no reads while drawing, render() redraws the short frame
+    r2 = Rasterizer(W, H)
+    r2.render(light)
+    r2._blended_points.lazy_check = True
+    r2.triangles.lazy_check = True
+    reads = []
+    numpy = wp.array.numpy
+    monkeypatch.setattr(wp.array, "numpy", lambda a: reads.append(a.shape) or numpy(a))
+    r2.draw(heavy)
+    assert reads == []
+    monkeypatch.setattr(wp.array, "numpy", numpy)
+    assert not np.array_equal(r2.fb.resolve().numpy(), want)  # pairs were dropped
+    r3 = Rasterizer(W, H)
+    r3.render(light)
+    r3._blended_points.lazy_check = r3.triangles.lazy_check = True
+    np.testing.assert_array_equal(r3.render(heavy), want)  # render() checks and redraws

@@ -377,26 +377,33 @@ def count_point_tiles(order: wp.array[wp.int32], bbox: wp.array[wp.vec4i],
 @wp.kernel
 def bin_points(order: wp.array[wp.int32], bbox: wp.array[wp.vec4i],
                counts: wp.array[wp.int32], offsets: wp.array[wp.int32], tiles_x: int,
+               capacity: int,  # pairs the outputs hold; later ones are dropped (overflow)
                tile_key_out: wp.array[wp.int32], point_out: wp.array[wp.int32]):
     """(tile, particle) pairs in back-to-front order; a stable sort by tile keeps it."""
     s = wp.tid()
     cnt = counts[s]
-    if cnt == 0:
+    o = offsets[s] - cnt
+    if cnt == 0 or o >= capacity:
         return
     i = order[s]
     b = bbox[i]
-    o = offsets[s] - cnt
     for ty in range(b[1] / PTILE, b[3] / PTILE + 1):
         for tx in range(b[0] / PTILE, b[2] / PTILE + 1):
-            tile_key_out[o] = ty * tiles_x + tx
-            point_out[o] = i
+            if o < capacity:
+                tile_key_out[o] = ty * tiles_x + tx
+                point_out[o] = i
             o += 1
 
 
 @wp.kernel
-def point_tile_ranges(keys: wp.array[wp.int32], count: int, start_out: wp.array[wp.int32],
+def point_tile_ranges(keys: wp.array[wp.int32], offsets: wp.array[wp.int32], last: int,
+                      capacity: int, start_out: wp.array[wp.int32],
                       end_out: wp.array[wp.int32]):
+    """Each tile's range in the sorted pairs (the first ``count`` of ``capacity``)."""
     i = wp.tid()
+    count = wp.min(offsets[last], capacity)
+    if i >= count:
+        return
     k = keys[i]
     if i == 0 or keys[i - 1] != k:
         start_out[k] = i
@@ -478,11 +485,40 @@ def composite_points(
 class BlendedPoints:
     """Point sets with a non-additive blend (translucent droplets, smoke): particles sorted
     back to front by their centre depth, binned into 16 x 16 tiles in that order, and
-    composited per sample by the material's factors and equations. One host read (the
-    number of tile pairs, to size the sort)."""
+    composited per sample by the material's factors and equations.
+
+    The tile pairs (and their sort) are sized by a capacity, as the triangle pipeline's:
+    one host read on the first draw; then the CPU reads the count before binning (no sync
+    there), while CUDA (``lazy_check``) records it on the device and :meth:`check_capacity`
+    compares it later (``Rasterizer.render`` redraws a frame that ran short)."""
 
     def __init__(self):
         self._pool: dict[str, wp.array] = {}
+        self._capacity: int | None = None
+        self._pending: list = []
+        self._host: dict[str, wp.array] = {}  # pinned landing slots of the counts (CUDA)
+        self.lazy_check: bool | None = None  # None: lazy on CUDA
+
+    def _fit(self, npairs: int) -> None:
+        cap = self._capacity or 0
+        if npairs > cap or 2 * (npairs + 256) < cap:  # grow, or shrink far too large ones
+            self._capacity = npairs + npairs // 8 + 256
+
+    def check_capacity(self, *, wait: bool) -> bool:
+        """Take the recorded pair counts of earlier draws; True when one ran short (that
+        frame must be drawn again). Waits (CUDA) only with ``wait``."""
+        short, keep = False, []
+        for needed, host, event, cap in self._pending:
+            if event is not None and not wait and not event.is_complete:
+                keep.append((needed, host, event, cap))
+                continue
+            if event is not None:
+                wp.synchronize_event(event)
+            n = int((host if event is not None else needed).numpy()[0])
+            short = short or n > cap
+            self._fit(n)
+        self._pending = keep
+        return short
 
     def _get(self, name, n, dtype, device):
         a = self._pool.get(name)
@@ -517,21 +553,38 @@ class BlendedPoints:
         offs = self._get("offsets", n, wp.int32, dev)
         wp.launch(count_point_tiles, dim=n, inputs=[order, bbox], outputs=[counts], device=dev)
         wp.utils.array_scan(counts[:n], offs[:n], inclusive=True)
-        npairs = int(offs[n - 1:n].numpy()[0])  # the one host read
-        if npairs == 0:
-            return
+        lazy = dev.is_cuda if self.lazy_check is None else self.lazy_check
+        self.check_capacity(wait=False)
+        if self._capacity is None or not lazy:  # first draw, or the CPU: no sync to read
+            self._fit(int(offs[n - 1:n].numpy()[0]))
+        npairs = self._capacity
         tkeys = self._get("tile_keys", 2 * npairs, wp.int32, dev)
         tpts = self._get("tile_points", 2 * npairs, wp.int32, dev)
-        wp.launch(bin_points, dim=n, inputs=[order, bbox, counts, offs, tiles_x],
+        ntiles = tiles_x * tiles_y
+        tkeys[:npairs].fill_(ntiles - 1)  # unused pairs: sorted after every real one
+        wp.launch(bin_points, dim=n, inputs=[order, bbox, counts, offs, tiles_x, npairs],
                   outputs=[tkeys, tpts], device=dev)
-        bits = max(1, int(tiles_x * tiles_y - 1).bit_length())
+        bits = max(1, int(ntiles - 1).bit_length())
         wp.utils.radix_sort_pairs(tkeys, tpts, npairs, 0, bits)
-        ts = self._get("tile_start", tiles_x * tiles_y, wp.int32, dev)
-        te = self._get("tile_end", tiles_x * tiles_y, wp.int32, dev)
+        ts = self._get("tile_start", ntiles, wp.int32, dev)
+        te = self._get("tile_end", ntiles, wp.int32, dev)
         ts.zero_()
         te.zero_()
-        wp.launch(point_tile_ranges, dim=npairs, inputs=[tkeys, npairs], outputs=[ts, te],
-                  device=dev)
+        wp.launch(point_tile_ranges, dim=npairs, inputs=[tkeys, offs, n - 1, npairs],
+                  outputs=[ts, te], device=dev)
+        if lazy:  # the count, for a later check_capacity (pinned copy on CUDA, no wait)
+            needed = self._get(f"needed{len(self._pending)}", 1, wp.int32, dev)
+            wp.copy(needed, offs, 0, n - 1, 1)
+            host, event = needed, None
+            if dev.is_cuda:
+                key = f"needed_host{len(self._pending)}"
+                host = self._host.get(key)
+                if host is None:
+                    host = self._host[key] = wp.zeros(1, dtype=wp.int32, device="cpu",
+                                                      pinned=True)
+                wp.copy(host, needed)
+                event = wp.get_stream(dev).record_event()
+            self._pending.append((needed, host, event, npairs))
         view_dir = -np.asarray(view[2, :3], np.float32)
         wp.launch(composite_points, dim=tiles_x * tiles_y * int(PTILE) ** 2, inputs=[
             ts, te, tpts, tiles_x, pts.positions, pts.radii, pts.colors,

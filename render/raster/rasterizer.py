@@ -138,10 +138,15 @@ class Rasterizer:
         Always a fresh array: on the CPU ``wp.array.numpy()`` is a view of the framebuffer,
         which the next frame overwrites while a writer thread may still hold this one."""
         image = self.render_device(frame).numpy().copy()
-        # the copy synchronised: the triangle stages' needed buffer sizes are on the host
-        # now (CUDA; the CPU checks inside each frame). A frame that ran short is redrawn.
+        # the copy synchronised: the needed buffer sizes of the triangle stages and the
+        # blended points are on the host now (CUDA; the CPU checks inside each frame). A
+        # frame that ran short is redrawn.
         for _ in range(4):
-            if self.triangles is None or not self.triangles.check_capacity(wait=True):
+            short = self.triangles is not None and self.triangles.check_capacity(wait=True)
+            blended = getattr(self, "_blended_points", None)
+            if blended is not None and blended.check_capacity(wait=True):
+                short = True
+            if not short:
                 break
             image = self.render_device(frame).numpy().copy()
         return image
