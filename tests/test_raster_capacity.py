@@ -136,7 +136,9 @@ def smoke_frame(n: int, seed: int):
     f = frame_of(4, seed)
     f.materials["smoke"] = Material("smoke", blend=("SRC_ALPHA", "ONE_MINUS_SRC_ALPHA"),
                                     alpha=0.4)
-    arr = lambda a, dt: wp.array(np.asarray(a, np.float32), dtype=dt, device="cpu")
+    def arr(a, dt):
+        return wp.array(np.asarray(a, np.float32), dtype=dt, device="cpu")
+
     f.points = [PointSetDrawable("smoke", arr(rng.uniform([-2, -1.5, -2], [2, 1.5, 1], (n, 3)),
                                               wp.vec3),
                                  arr(rng.uniform(0.1, 0.5, n), wp.float32),
