@@ -242,7 +242,6 @@ class TrianglePipeline:
         self._pending = None
         need = host.numpy() if self.device.is_cuda else self._needed.numpy()
         nc, npairs = int(need[0]), int(need[1])
-        self._last_needed = (nc, npairs)
         if nc <= caps[0] and npairs <= caps[1]:
             # far too large (a heavier frame before): shrink, so the sorts stay near the
             # real counts; no redraw needed
