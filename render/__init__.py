@@ -51,6 +51,7 @@ __all__ = [
     "Shading",
     "Shot",
     "VideoEncoder",
+    "usd",
     "camera_matrices",
     "load",
     "look_at",

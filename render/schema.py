@@ -4,19 +4,17 @@
 from __future__ import annotations
 
 import math
-import re
 from pathlib import Path
 from typing import Annotated, Literal
 
 from pydantic import Field, PrivateAttr, field_validator, model_validator
 
+from sim.schema import NAME_PATTERN as _NAME, Vec3
 from sim.schema import BuildContext, BuildError, Section, register_section
 
 from .frame import Camera, Light, LightKind, Material, Reflection, Shading
 
-Vec3 = tuple[float, float, float]
 RGB = Annotated[tuple[float, float, float], Field(description="linear RGB")]
-_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
 
 class CameraSection(Section):

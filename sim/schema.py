@@ -14,13 +14,29 @@ the field description.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field
+
+# Shared field types of every domain's schema module.
+Vec3 = tuple[float, float, float]
+Color = Annotated[tuple[float, float, float], Field(description="linear RGB in [0, 1]")]
+NAME_PATTERN = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+
+
+def check_name(v: str) -> str:
+    """Prim-safe names: ASCII identifiers (they become USD prim names)."""
+    if not NAME_PATTERN.match(v):
+        raise ValueError("must be an ASCII identifier (letters, digits, _)")
+    return v
+
+
+Name = Annotated[str, AfterValidator(check_name)]
 
 
 class Section(BaseModel):

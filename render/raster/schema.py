@@ -24,11 +24,9 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
-from sim.schema import BuildContext, BuildError, Section, register_section
+from sim.schema import BuildContext, BuildError, register_section, Section, Vec3
 
 from ..adapters import drawables_for
-
-Vec3 = tuple[float, float, float]
 
 
 class PrimitiveSection(Section):

@@ -2,19 +2,15 @@
 
 from __future__ import annotations
 
-import re
-from typing import Annotated, Literal
+from typing import Literal
 
 import numpy as np
 from pydantic import Field, field_validator
 
+from ..schema import Color, NAME_PATTERN as _NAME, Vec3
 from ..schema import BuildContext, BuildError, Section, register_section
 from .solver import INTEGRATOR_NAMES
 from .visuals import ParticleGroup
-
-Vec3 = tuple[float, float, float]
-Color = Annotated[tuple[float, float, float], Field(description="linear RGB in [0, 1]")]
-_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
 
 class SimSection(Section):

@@ -27,19 +27,16 @@ theta = 0.5
 
 from __future__ import annotations
 
-import re
 from typing import Literal
 
 import numpy as np
 from pydantic import Field, field_validator, model_validator
 
 from ..core.visuals import ParticleGroup
+from ..schema import NAME_PATTERN as _NAME, Vec3
 from ..schema import BuildContext, BuildError, Section, register_section
 from .forces import Coulomb, Gravitation, HarmonicTrap, LennardJones, ScreenedCoulomb
 from .samplers import plummer_sphere
-
-Vec3 = tuple[float, float, float]
-_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
 # which keys each pair type accepts (besides type, method, fast_math)
 _KEYS = {

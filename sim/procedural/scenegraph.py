@@ -25,7 +25,6 @@ Controller whose ``post_frame`` poses it at the frame's end time and updates the
 
 from __future__ import annotations
 
-import re
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -33,9 +32,8 @@ from typing import Any
 import numpy as np
 import warp as wp
 
+from ..schema import NAME_PATTERN as _NAME
 from . import _graph_kernels as GK
-
-_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
 
 # -- quaternion and T.R.S helpers (NumPy, (x, y, z, w)) --------------------------------

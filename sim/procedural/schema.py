@@ -11,13 +11,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import re
 from typing import Literal
 
 import numpy as np
 from pydantic import Field, field_validator
 
 from ..core.visuals import ParticleGroup
+from ..schema import NAME_PATTERN as _NAME, Vec3
 from ..schema import BuildContext, BuildError, Section, register_section
 from .animation import INTERPOLATIONS, CarRig, Channel, CurvePath, LookAt
 from .boids import BirdsVisual, Boids, BoidsConfig
@@ -26,9 +26,7 @@ from .lsystem import LSystem, add_to_graph, turtle
 from .scenegraph import CameraNode, Prototype, SceneGraph, quat_from_axis_angle
 from .terrain import HeightFieldCollider, Terrain, diamond_square, fbm
 
-Vec3 = tuple[float, float, float]
 RGB = tuple[float, float, float]
-_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
 
 def _ascii(v: str) -> str:

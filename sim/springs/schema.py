@@ -8,13 +8,13 @@ substeps below the explicit bound, or ``[spring_solver] auto_substeps = true``) 
 
 from __future__ import annotations
 
-import re
-from typing import Annotated, Literal
+from typing import Literal
 
 import numpy as np
 from pydantic import Field, field_validator
 
 from ..core.schema import SimSection
+from ..schema import Color, NAME_PATTERN as _NAME, Vec3
 from ..schema import BuildContext, BuildError, Section, register_section
 from .aero import add_cloth_air
 from .builders import (
@@ -29,10 +29,7 @@ from .builders import (
 from .repulsion import add_self_repulsion
 from .waves import add_wave_surface
 
-Vec3 = tuple[float, float, float]
-Color = Annotated[tuple[float, float, float], Field(description="linear RGB in [0, 1]")]
 _DEFAULT_INTEGRATOR = SimSection.model_fields["integrator"].default
-_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
 
 class MotionSection(Section):
