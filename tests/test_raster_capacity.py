@@ -46,16 +46,19 @@ def fresh(frame, **kw):
     return Rasterizer(W, H, **kw).render(frame)
 
 
+@pytest.mark.parametrize("lazy", [False, True])  # the CPU's exact launches, CUDA's capacities
 @pytest.mark.parametrize("hs,blended,small_area", [("zbuffer", False, None),
                                                    ("zbuffer", False, 16),
                                                    ("painter", False, 16),
                                                    ("zbuffer", True, 16)])
-def test_heavier_frame_grows_buffers_and_matches_a_fresh_pipeline(hs, blended, small_area):
+def test_heavier_frame_grows_buffers_and_matches_a_fresh_pipeline(hs, blended, small_area,
+                                                                  lazy):
     light, heavy = frame_of(6, 1, blended=blended), frame_of(600, 2, blended=blended)
     r = Rasterizer(W, H, hidden_surface=hs)
     r.render(light)
     if small_area is not None:  # CUDA's split: large triangles are binned into tiles
         r.triangles.small_area = small_area
+    r.triangles.lazy_check = lazy
     caps0 = r.triangles._capacity
     ref = Rasterizer(W, H, hidden_surface=hs)  # its first frame: sized by a host read
     ref._framebuffer("cpu")
@@ -67,13 +70,23 @@ def test_heavier_frame_grows_buffers_and_matches_a_fresh_pipeline(hs, blended, s
     assert need["clipped"] > caps0[0]  # the light frame's capacity was too small
     if small_area is not None:
         assert need["tile_pairs"] > caps0[1]
-    r.draw(heavy)  # the CPU checks inside the frame and redoes the short stages
+    r.draw(heavy)
+    if lazy:  # launched over the light frame's capacities: triangles dropped
+        assert not np.array_equal(r.fb.resolve().numpy(), want)
+        for _ in range(3):  # grown from the recorded counts (the pairs of a short clip
+            r.draw(heavy)  # stage are an estimate); then launches over padded capacities
     np.testing.assert_array_equal(r.fb.resolve().numpy(), want)
     caps1 = r.triangles._capacity
     assert caps1[0] >= need["clipped"] and caps1[1] >= need["tile_pairs"]
-    # a light frame again: far too large buffers shrink, and the image is still exact
-    np.testing.assert_array_equal(r.render(light), fresh(light, hidden_surface=hs))
-    assert r.triangles._capacity[0] < caps1[0]
+    if lazy:
+        assert caps1[0] > need["clipped"]  # headroom: unused slots were in the launches
+        # a light frame again: far too large buffers shrink (once its counts are taken)
+        r.draw(light)
+        r.draw(light)
+        np.testing.assert_array_equal(r.fb.resolve().numpy(), fresh(light, hidden_surface=hs))
+        assert r.triangles._capacity[0] < caps1[0]
+    else:
+        np.testing.assert_array_equal(r.render(light), fresh(light, hidden_surface=hs))
 
 
 def test_lazy_mode_reads_nothing_back_and_render_redraws_a_short_frame(monkeypatch):

@@ -2,14 +2,14 @@
 
 :class:`TrianglePipeline` gathers every mesh of a Frame (each instance of each mesh) into
 one batch of vertices and triangles in draw order, then runs the stages of
-``_pipeline.py``. No host reads in the steady state: the buffers after the clip stage
-(clipped triangles, tile pairs and their radix sorts) are sized by capacities with headroom,
-set by one host read on the first frame; each frame the device records what it needed, and
-the host compares that with the capacities where it reads anyway (every frame on the CPU,
-whose launches are synchronous; on CUDA at the next frame if its copy has landed, and after
-:meth:`render.raster.Rasterizer.render`'s image copy). A frame that ran short is drawn again
-with grown buffers (on CUDA, ``Rasterizer.render`` does; ``render_device`` leaves it to the
-next frame), a frame needing far less shrinks them.
+``_pipeline.py``. No host round trip per frame on CUDA: after its first frame (sized by a
+host read) the stages after the clip run over capacities with 12.5 % headroom (clipped
+triangles, tile pairs, their radix sorts; unused slots are dead), the device records the
+counts it needed, and :meth:`TrianglePipeline.check_capacity` compares them later — at the
+next frame once the pinned copy has landed, or after :meth:`render.raster.Rasterizer.render`'s
+image copy, which redraws a frame that ran short. On the CPU, whose launches are
+synchronous, reading the counts costs no sync: they are read and the launches sized
+exactly (``lazy_check`` selects the CUDA scheme; tests run it on the CPU).
 """
 
 from __future__ import annotations
@@ -195,25 +195,18 @@ class TrianglePipeline:
             voff += v * k
             toff += t * k
         self._mapping_inputs = (mpos, mnrm, wtan)
-        # buffers after the clip stage are sized by capacities, not by host reads of this
-        # frame's counts; the device records what it needed (see check_capacity)
+        # lazy (CUDA after the first frame): the stages after the clip run over capacities,
+        # with no host read of this frame's counts; the device records what it needed and
+        # check_capacity compares later. Otherwise (the CPU, whose launches are synchronous:
+        # the read costs no sync) the counts are read and the launches sized exactly.
         self.check_capacity(wait=False)  # a late frame's counts: grow before drawing
-        sized = self._capacity is not None
-        for _ in range(8):
-            self._clip_and_setup(nt, tris, clip, tmat)
-            self._bin(painter)
-            self._rasterize(fb, depth_func, painter)
-            self._surface = self._make_surface(tris, tmat, wpos, wnrm, base, lit, uv)
-            self._shade(fb)
-            self._blend_ready = True
-            # the first frame, and every frame on the CPU (synchronous launches: reading
-            # 8 bytes costs no sync), check at once and redo the stages when a buffer was
-            # short; on CUDA the steady state checks lazily (next frame, or Rasterizer.render)
-            if sized and self.lazy_check:
-                break
-            if not self.check_capacity(wait=True):
-                break
-            fb.clear(frame.background)  # the mesh stages are the first after the clear
+        self._lazy = self.lazy_check and self._capacity is not None
+        self._clip_and_setup(nt, tris, clip, tmat)
+        self._bin(painter)
+        self._rasterize(fb, depth_func, painter)
+        self._surface = self._make_surface(tris, tmat, wpos, wnrm, base, lit, uv)
+        self._shade(fb)
+        self._blend_ready = True
 
     # -- capacities ------------------------------------------------------------------------
     def _grow(self, needed_clip: int, needed_pairs: int) -> None:
@@ -221,7 +214,7 @@ class TrianglePipeline:
         cap_c, cap_p = self._capacity or (0, 0)
         if needed_clip > cap_c or cap_c == 0:
             cap_c = needed_clip + needed_clip // 8 + 64
-        if needed_pairs > cap_p or (cap_p == 0 and needed_clip == 0):
+        if needed_pairs > cap_p or cap_p == 0:
             cap_p = needed_pairs + needed_pairs // 8 + 256
         self._capacity = (cap_c, cap_p)
 
@@ -250,6 +243,8 @@ class TrianglePipeline:
                 self._capacity = (min(cap_c, nc + nc // 8 + 64),
                                   min(cap_p, npairs + npairs // 8 + 256))
             return False
+        if nc > caps[0]:  # the pairs were counted over the clipped triangles that fitted
+            npairs = -(-npairs * nc // max(caps[0], 1))
         self._grow(nc, npairs)
         return True
 
@@ -267,14 +262,18 @@ class TrianglePipeline:
         counts, offs = P.get("clip_counts", nt, wp.int32), P.get("clip_offsets", nt, wp.int32)
         wp.launch(K.count_clipped, dim=nt, inputs=[tris, clip], outputs=[counts], device=dev)
         wp.utils.array_scan(counts[:nt], offs[:nt], inclusive=True)
-        if self._capacity is None:  # first frame: sized by a host read, once
-            self._grow(int(offs[nt - 1:nt].numpy()[0]), 0)
-        nc = self._capacity[0]
+        if self._lazy:
+            nc = self._capacity[0]
+        else:  # exact launches (slots past a zero count are set up as unused)
+            need = int(offs[nt - 1:nt].numpy()[0])
+            self._grow(need, 0)
+            nc = max(need, 1)
+        cap = self._capacity[0]
         self.clipped, self._nt, self._clip_offs = nc, nt, offs
         self._stats_nt = nt
-        self.cpos, self.cbary = P.get("cpos", 3 * nc, wp.vec4), P.get("cbary", 3 * nc, wp.vec3)
-        self.csrc = P.get("csrc", nc, wp.int32)
-        wp.launch(K.clip_triangles, dim=nt, inputs=[tris, clip, counts, offs, nc],
+        self.cpos, self.cbary = P.get("cpos", 3 * cap, wp.vec4), P.get("cbary", 3 * cap, wp.vec3)
+        self.csrc = P.get("csrc", cap, wp.int32)
+        wp.launch(K.clip_triangles, dim=nt, inputs=[tris, clip, counts, offs, cap],
                   outputs=[self.cpos, self.cbary, self.csrc], device=dev)
         self.sx, self.sy = P.get("sx", nc, wp.vec3i), P.get("sy", nc, wp.vec3i)
         self.sz, self.siw = P.get("sz", nc, wp.vec3), P.get("siw", nc, wp.vec3)
@@ -287,7 +286,7 @@ class TrianglePipeline:
                            self.flags], device=dev)
 
     def _bin(self, painter: bool) -> None:
-        P, dev, nc = self.pool, self.device, self.clipped  # nc: the clip capacity
+        P, dev, nc = self.pool, self.device, self.clipped  # the clip stage's launch count
         order = P.get("order", 2 * nc, wp.int32)
         if painter:
             keys = P.get("depth_keys", 2 * nc, wp.float32)
@@ -324,9 +323,13 @@ class TrianglePipeline:
         wp.launch(K.count_tiles, dim=nc, inputs=[order, self.bbox, self.flags, self.sx, self.sy],
                   outputs=[counts], device=dev)
         wp.utils.array_scan(counts[:nc], offs[:nc], inclusive=True)
-        if self._capacity[1] == 0:  # first frame: sized by a host read, once
-            self._grow(0, int(offs[nc - 1:nc].numpy()[0]))
-        npairs = self._capacity[1]
+        exact = 0
+        if self._lazy:
+            npairs = self._capacity[1]
+        else:
+            exact = int(offs[nc - 1:nc].numpy()[0])
+            self._grow(0, exact)
+            npairs = exact
         self.pairs = npairs
         self.tile_start = P.get("tile_start", self.tile_count, wp.int32)
         self.tile_end = P.get("tile_end", self.tile_count, wp.int32)
@@ -334,17 +337,19 @@ class TrianglePipeline:
         self.tile_end.zero_()
         tkeys = P.get("tile_keys", 2 * npairs, wp.int32)
         self.tile_tris = P.get("tile_tris", 2 * npairs, wp.int32)
-        # unused pairs keep the last tile's key: the stable sort leaves them after every
-        # real pair, and tile_ranges stops at the real count
-        tkeys[:npairs].fill_(self.tile_count - 1)
-        wp.launch(K.bin_triangles, dim=nc,
-                  inputs=[order, self.bbox, self.flags, self.sx, self.sy, counts, offs,
-                          self.tiles_x, npairs],
-                  outputs=[tkeys, self.tile_tris], device=dev)
-        bits = max(1, int(self.tile_count - 1).bit_length())
-        wp.utils.radix_sort_pairs(tkeys, self.tile_tris, npairs, 0, bits)  # stable
-        wp.launch(K.tile_ranges, dim=npairs, inputs=[tkeys, offs, nc - 1, npairs],
-                  outputs=[self.tile_start, self.tile_end], device=dev)
+        if self._lazy or exact > 0:  # (a known zero: every tile list stays empty)
+            if self._lazy:
+                # unused pairs keep the last tile's key: the stable sort leaves them after
+                # every real pair, and tile_ranges stops at the real count
+                tkeys[:npairs].fill_(self.tile_count - 1)
+            wp.launch(K.bin_triangles, dim=nc,
+                      inputs=[order, self.bbox, self.flags, self.sx, self.sy, counts, offs,
+                              self.tiles_x, npairs],
+                      outputs=[tkeys, self.tile_tris], device=dev)
+            bits = max(1, int(self.tile_count - 1).bit_length())
+            wp.utils.radix_sort_pairs(tkeys, self.tile_tris, npairs, 0, bits)  # stable
+            wp.launch(K.tile_ranges, dim=npairs, inputs=[tkeys, offs, nc - 1, npairs],
+                      outputs=[self.tile_start, self.tile_end], device=dev)
         self._record_needed(offs)
 
     def _record_needed(self, tile_offs) -> None:
@@ -358,6 +363,8 @@ class TrianglePipeline:
         wp.launch(K.record_needed, dim=1,
                   inputs=[self._clip_offs, self._nt, tile_offs, self.clipped],
                   outputs=[self._needed], device=dev)
+        if not self._lazy:
+            return  # the counts were read: the capacities already fit
         event = None
         if dev.is_cuda:
             wp.copy(self._needed_host, self._needed)  # async into pinned memory
