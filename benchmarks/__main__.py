@@ -25,7 +25,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="kinema bench", description=__doc__)
     ap.add_argument("--smoke", action="store_true", help="tiny sizes; check rows, not speed")
     ap.add_argument("--device", default="auto")
-    ap.add_argument("--only", help="fnmatch pattern of benchmark groups")
+    ap.add_argument("--only", help="fnmatch patterns of benchmark groups, comma-separated")
+    ap.add_argument("--quick", action="store_true",
+                    help="one size per row (the largest) and 3 runs: for short GPU leases")
     ap.add_argument("--json", help="write the rows to this JSON file")
     args = ap.parse_args(argv)
     wp.init()
@@ -33,8 +35,9 @@ def main(argv: list[str] | None = None) -> int:
     if device == "auto":
         device = "cuda:0" if wp.is_cuda_available() else "cpu"
     load_all()
-    rows = run(device=device, smoke=args.smoke, only=args.only,
-               log=lambda m: print(m, file=sys.stderr, flush=True))
+    save = (lambda rows_so_far: dump(rows_so_far, args.json, device=device)) if args.json else None
+    rows = run(device=device, smoke=args.smoke, only=args.only, quick=args.quick,
+               log=lambda m: print(m, file=sys.stderr, flush=True), on_group=save)
     print(table(rows))
     if args.json:
         dump(rows, args.json, device=device)

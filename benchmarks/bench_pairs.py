@@ -70,6 +70,7 @@ def bench_all_pairs(b: Bench) -> None:
     dev = b.device
     cuda = dev.is_cuda
     sizes = b.sizes([1 << k for k in range(12, 21)] if cuda else [1 << 10, 1 << 12],
+                    quick=[1 << 16, 1 << 18] if cuda else None,
                     smoke=[256])
     peer = _peer_module()
     for n in sizes:

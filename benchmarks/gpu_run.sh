@@ -28,12 +28,16 @@ while [ $# -gt 0 ]; do
   esac
   shift
 done
-if [ $run_tests = 1 ]; then
+run_gpu_tests() {
   gpu_files=$(grep -l "mark.gpu" tests/test_*.py 2>/dev/null)
   python3 -m pytest -m gpu -q -p no:cacheprovider $gpu_files 2>&1 | tee "$OUT/pytest_gpu.log" | tail -25
+}
+if [ $run_tests = 1 ] && [ "${TESTS_LAST:-0}" != 1 ]; then run_gpu_tests; fi
+# one process for all groups (kernels compile once); the JSON is rewritten after every group
+if [ ${#groups[@]} -gt 0 ]; then
+  only=(); if [ "${groups[0]}" != all ]; then only=(--only "$(IFS=,; echo "${groups[*]}")"); fi
+  quick=(); if [ "${QUICK:-0}" = 1 ]; then quick=(--quick); fi
+  python3 -m benchmarks --device cuda:0 "${only[@]}" "${quick[@]}" --json "$OUT/bench.json" 2>&1 \
+    | tee "$OUT/bench.log" | tail -60
 fi
-for g in "${groups[@]}"; do
-  if [ "$g" = all ]; then only=(); name=all; else only=(--only "$g"); name=$g; fi
-  python3 -m benchmarks --device cuda:0 "${only[@]}" --json "$OUT/bench_$name.json" 2>&1 \
-    | tee "$OUT/bench_$name.log" | tail -40
-done
+if [ $run_tests = 1 ] && [ "${TESTS_LAST:-0}" = 1 ]; then run_gpu_tests; fi

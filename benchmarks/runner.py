@@ -58,19 +58,24 @@ class Bench:
     """Context handed to each benchmark: device, sizes, timers and the row sink."""
 
     def __init__(self, group: str, device, *, smoke: bool, repeat: int = 7, warmup: int = 2,
-                 peaks: dict | None = None):
+                 peaks: dict | None = None, quick: bool = False):
         self.group = group
         self.device = wp.get_device(device)
         self.smoke = smoke
-        self.repeat = 2 if smoke else repeat
-        self.warmup = 1 if smoke else warmup
+        self.quick = quick and not smoke
+        self.repeat = 2 if smoke else (3 if self.quick else repeat)
+        self.warmup = 1 if smoke or self.quick else warmup
         self.rows: list[Row] = []
         self.peaks = peaks if peaks is not None else {}
 
-    def sizes(self, full: list[int], smoke: list[int] | None = None) -> list[int]:
-        """``smoke`` sizes (default: the smallest) in smoke mode, else ``full``."""
+    def sizes(self, full: list[int], smoke: list[int] | None = None,
+              quick: list[int] | None = None) -> list[int]:
+        """``smoke`` sizes (default: the smallest) in smoke mode; in quick mode (a short GPU
+        lease) ``quick`` or the largest size of ``full``; else ``full``."""
         if self.smoke:
             return smoke if smoke is not None else full[:1]
+        if self.quick:
+            return quick if quick is not None else full[-1:]
         return full
 
     def time(self, fn: Callable[[], object], *, device=None, repeat: int | None = None,
@@ -153,14 +158,16 @@ def registered() -> list[tuple[str, Callable]]:
     return list(_REGISTRY)
 
 
-def run(*, device, smoke: bool = False, only: str | None = None, log=print) -> list[Row]:
+def run(*, device, smoke: bool = False, only: str | None = None, log=print,
+        quick: bool = False, on_group=None) -> list[Row]:
     """Run every registered benchmark (``only``: fnmatch pattern on group names)."""
     rows: list[Row] = []
     peaks: dict = {}
     for group, fn in _REGISTRY:
-        if only and not fnmatch.fnmatch(group, only) and group != "peaks":
+        if only and group != "peaks" and not any(fnmatch.fnmatch(group, o)
+                                                 for o in only.split(",")):
             continue
-        b = Bench(group, device, smoke=smoke, peaks=peaks)
+        b = Bench(group, device, smoke=smoke, peaks=peaks, quick=quick)
         t0 = time.perf_counter()
         try:
             fn(b)
@@ -170,6 +177,8 @@ def run(*, device, smoke: bool = False, only: str | None = None, log=print) -> l
                               float("nan"), float("nan")))
         log(f"[{group}] {len(b.rows)} rows in {time.perf_counter() - t0:.1f} s")
         rows.extend(b.rows)
+        if on_group is not None:  # e.g. save the rows so far: a run cut short keeps them
+            on_group(rows)
     return rows
 
 
