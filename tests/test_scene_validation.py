@@ -121,3 +121,16 @@ def test_every_shipped_scene_validates(capsys):
 def test_unknown_scene_name(capsys):
     assert main(["validate", "no_such_scene"]) == 2
     assert "no such scene" in capsys.readouterr().err
+
+
+def test_scene_reference_docs_are_current():
+    # docs/scene_reference.md is generated: regenerate with `kinema schema > docs/scene_reference.md`
+    from pathlib import Path
+
+    from render.cli import schema_markdown
+
+    doc = Path(__file__).resolve().parents[1] / "docs" / "scene_reference.md"
+    text = schema_markdown()
+    assert doc.read_text() == text + "\n"
+    for key in ("[[particles]]", "[[cloth]]", "[[pairs]]", "[[emitters]]", "[[materials]]"):
+        assert f"`{key}`" in text
