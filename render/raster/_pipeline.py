@@ -660,6 +660,47 @@ class Surface:
 
 
 @wp.func
+def interpolate_fragment(
+    siw: wp.array[wp.vec3], flags: wp.array[wp.int32], bary: wp.array[wp.vec3],
+    srcs: wp.array[wp.int32], tris: wp.array[wp.vec3i], tri_material: wp.array[wp.int32],
+    wpos: wp.array[wp.vec3], wnrm: wp.array[wp.vec3], bases: wp.array[wp.vec3],
+    lits: wp.array[wp.vec3], materials: wp.array[SurfaceMaterial],
+    t: int, e0: float, e1: float, e2: float,
+):
+    """Perspective-correct interpolation of triangle t's attributes at a sample with edge
+    values e: (b, tri, material, p, n, base, lit, 1/w, flags). The arrays are passed one by
+    one, not as the ``Surface`` struct: a Warp function call copies a struct argument by
+    value and the CPU compiler does not inline this one (the blend stage calls it per
+    fragment). ``lit`` is interpolated for Gouraud materials only (the others ignore it)."""
+    iw = siw[t]
+    l0, l1, l2 = e0 * iw[0], e1 * iw[1], e2 * iw[2]  # lambda_i / w_i (common 1/area cancels)
+    inv = 1.0 / (l0 + l1 + l2)
+    l0, l1, l2 = l0 * inv, l1 * inv, l2 * inv
+    fl = flags[t]
+    if (fl & FLAG_SWAP) != 0:
+        l1, l2 = l2, l1
+    b = bary[3 * t] * l0 + bary[3 * t + 1] * l1 + bary[3 * t + 2] * l2
+    src = srcs[t]
+    tri = tris[src]
+    m = materials[tri_material[src]]
+    p0, p1, p2 = wpos[tri[0]], wpos[tri[1]], wpos[tri[2]]
+    p = p0 * b[0] + p1 * b[1] + p2 * b[2]
+    n = wnrm[tri[0]] * b[0] + wnrm[tri[1]] * b[1] + wnrm[tri[2]] * b[2]
+    base = bases[tri[0]] * b[0] + bases[tri[1]] * b[1] + bases[tri[2]] * b[2]
+    if m.shading == SHADE_FLAT:  # one shade per polygon: face normal, lit at the centroid
+        p = (p0 + p1 + p2) / 3.0
+        n = wp.cross(p1 - p0, p2 - p0)
+        base = (bases[tri[0]] + bases[tri[1]] + bases[tri[2]]) / 3.0
+    n = wp.normalize(n)
+    if (fl & FLAG_BACK) != 0:
+        n = -n
+    lit = wp.vec3(0.0)
+    if m.shading == SHADE_GOURAUD:
+        lit = lits[tri[0]] * b[0] + lits[tri[1]] * b[1] + lits[tri[2]] * b[2]
+    return b, tri, m, p, n, base, lit, iw, fl
+
+
+@wp.func
 def fragment_color(
     s: Surface, t: int, e0: float, e1: float, e2: float,
     materials: wp.array[SurfaceMaterial], lights: Lights,
@@ -667,29 +708,9 @@ def fragment_color(
 ):
     """Perspective-correct interpolation of triangle t's attributes at a sample with edge
     values e, then the material's fragment function. Returns (rgba, material)."""
-    iw = s.siw[t]
-    l0, l1, l2 = e0 * iw[0], e1 * iw[1], e2 * iw[2]  # lambda_i / w_i (common 1/area cancels)
-    inv = 1.0 / (l0 + l1 + l2)
-    l0, l1, l2 = l0 * inv, l1 * inv, l2 * inv
-    fl = s.flags[t]
-    if (fl & FLAG_SWAP) != 0:
-        l1, l2 = l2, l1
-    b = s.bary[3 * t] * l0 + s.bary[3 * t + 1] * l1 + s.bary[3 * t + 2] * l2
-    src = s.src[t]
-    tri = s.tris[src]
-    m = materials[s.tri_material[src]]
-    p0, p1, p2 = s.wpos[tri[0]], s.wpos[tri[1]], s.wpos[tri[2]]
-    p = p0 * b[0] + p1 * b[1] + p2 * b[2]
-    n = s.wnrm[tri[0]] * b[0] + s.wnrm[tri[1]] * b[1] + s.wnrm[tri[2]] * b[2]
-    base = s.base[tri[0]] * b[0] + s.base[tri[1]] * b[1] + s.base[tri[2]] * b[2]
-    if m.shading == SHADE_FLAT:  # one shade per polygon: face normal, lit at the centroid
-        p = (p0 + p1 + p2) / 3.0
-        n = wp.cross(p1 - p0, p2 - p0)
-        base = (s.base[tri[0]] + s.base[tri[1]] + s.base[tri[2]]) / 3.0
-    n = wp.normalize(n)
-    if (fl & FLAG_BACK) != 0:
-        n = -n
-    lit = s.lit[tri[0]] * b[0] + s.lit[tri[1]] * b[1] + s.lit[tri[2]] * b[2]
+    b, tri, m, p, n, base, lit, iw, fl = interpolate_fragment(
+        s.siw, s.flags, s.bary, s.src, s.tris, s.tri_material, s.wpos, s.wnrm, s.base, s.lit,
+        materials, t, e0, e1, e2)
     v = wp.normalize(eye - p)
     if ortho != 0:
         v = -view_dir
@@ -768,8 +789,29 @@ def blend_fragments(
         if inside:
             z = edge_depth(sz[t], e0, e1, e2, surface.inv_area[t])
             if depth_test(depth_func, z, zbuf):
-                src, m = fragment_color(surface, t, float(e0), float(e1), float(e2), materials,
-                                        lights, eye, ortho, view_dir)
+                # fragment_color's body without its Surface argument (a by-value struct
+                # copy per fragment): the same arithmetic, the same bits
+                f0, f1, f2 = float(e0), float(e1), float(e2)
+                b, tri, m, p, n, base, lit, iw, fl = interpolate_fragment(
+                    surface.siw, surface.flags, surface.bary, surface.src, surface.tris,
+                    surface.tri_material, surface.wpos, surface.wnrm, surface.base,
+                    surface.lit, materials, t, f0, f1, f2)
+                v = wp.normalize(eye - p)
+                if ortho != 0:
+                    v = -view_dir
+                src = wp.vec4(0.0)
+                if m.textured == 0 and m.premultiplied == 0:
+                    src = shade_fragment(lights, m, p, n, v, wp.vec2(0.0), base, lit)
+                else:
+                    bx = wp.vec3(-1.0e30)
+                    by = wp.vec3(-1.0e30)
+                    if (m.textured & 2) != 0:
+                        bx, by = neighbour_bary(iw, surface.sx[t], surface.sy[t], f0, f1, f2,
+                                                fl & FLAG_SWAP, surface.bary[3 * t],
+                                                surface.bary[3 * t + 1], surface.bary[3 * t + 2])
+                    src = shade_textured(lights, m, surface.tex, p, n, v, tri, b, bx, by,
+                                         surface.wpos, surface.uv, surface.mpos, surface.mnrm,
+                                         surface.wtan, base, lit)
                 dst = blend(src, dst, m)
                 if m.depth_write != 0:
                     zbuf = z

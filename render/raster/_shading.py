@@ -73,41 +73,44 @@ class SurfaceMaterial:
 
 
 @wp.func
-def light_contribution(
-    lights: Lights, k: int, p: wp.vec3, n: wp.vec3, v: wp.vec3, kd: wp.vec3,
-    m: SurfaceMaterial,
+def light_term(
+    kind: int, amb_l: wp.vec3, pos: wp.vec3, dir: wp.vec3, diff_l: wp.vec3, spec_l: wp.vec3,
+    abc: wp.vec3, cos_cutoff: float, exponent: float,
+    p: wp.vec3, n: wp.vec3, v: wp.vec3, kd: wp.vec3,
+    ka: wp.vec3, ks: wp.vec3, shininess: float, blinn: int,
 ):
-    """RGB reflected toward the eye from light k (ambient term included)."""
-    kind = lights.kind[k]
-    amb = wp.cw_mul(m.ka, lights.ambient[k])
+    """RGB reflected toward the eye from one light (ambient term included), from the light's
+    and the material's values: plain arguments, not the ``Lights`` / ``SurfaceMaterial``
+    structs, which a Warp function call copies by value (the CPU compiler does not inline
+    it: a per-light, per-fragment copy of ~1 KB)."""
+    amb = wp.cw_mul(ka, amb_l)
     if kind == LIGHT_AMBIENT:
         return amb
-    l = -lights.direction[k]
+    l = -dir
     att = float(1.0)
     spot = float(1.0)
     if kind != LIGHT_DIRECTIONAL:
-        d_vec = lights.position[k] - p
+        d_vec = pos - p
         d = wp.length(d_vec)
         l = d_vec / wp.max(d, 1.0e-12)
-        abc = lights.attenuation[k]
         att = 1.0 / wp.max(abc[0] + abc[1] * d + abc[2] * d * d, 1.0e-12)
         if kind == LIGHT_SPOT:
-            c = wp.dot(-l, lights.direction[k])
-            if c < lights.cos_cutoff[k]:
+            c = wp.dot(-l, dir)
+            if c < cos_cutoff:
                 spot = 0.0
             else:
-                spot = wp.pow(c, lights.exponent[k])
+                spot = wp.pow(c, exponent)
     ndl = wp.dot(n, l)
-    diff = wp.cw_mul(kd, lights.diffuse[k]) * wp.max(ndl, 0.0)
+    diff = wp.cw_mul(kd, diff_l) * wp.max(ndl, 0.0)
     spec_f = float(0.0)
     if ndl > 0.0:
-        if m.blinn != 0:
+        if blinn != 0:
             h = wp.normalize(l + v)
-            spec_f = wp.pow(wp.max(wp.dot(n, h), 0.0), m.shininess)
+            spec_f = wp.pow(wp.max(wp.dot(n, h), 0.0), shininess)
         else:
             r = n * (2.0 * ndl) - l
-            spec_f = wp.pow(wp.max(wp.dot(r, v), 0.0), m.shininess)
-    spec = wp.cw_mul(m.ks, lights.specular[k]) * spec_f
+            spec_f = wp.pow(wp.max(wp.dot(r, v), 0.0), shininess)
+    spec = wp.cw_mul(ks, spec_l) * spec_f
     return amb + (diff + spec) * (att * spot)
 
 
@@ -115,10 +118,16 @@ def light_contribution(
 def shade(lights: Lights, p: wp.vec3, n: wp.vec3, v: wp.vec3, kd: wp.vec3, m: SurfaceMaterial):
     """Emission plus the sum over all lights of ambient + attenuated (diffuse + specular).
 
-    ``kd`` overrides the material's diffuse color (per-particle or textured color)."""
+    ``kd`` overrides the material's diffuse color (per-particle or textured color). The
+    light loop reads each light here and passes plain values to ``light_term`` (no struct
+    copies per light)."""
     c = m.emission
+    ka, ks, shininess, blinn = m.ka, m.ks, m.shininess, m.blinn
     for k in range(lights.count):
-        c = c + light_contribution(lights, k, p, n, v, kd, m)
+        c = c + light_term(lights.kind[k], lights.ambient[k], lights.position[k],
+                           lights.direction[k], lights.diffuse[k], lights.specular[k],
+                           lights.attenuation[k], lights.cos_cutoff[k], lights.exponent[k],
+                           p, n, v, kd, ka, ks, shininess, blinn)
     return c
 
 
