@@ -8,12 +8,27 @@ import pkgutil
 import sys
 
 
-def load_all() -> None:
+def load_all(only: str | None = None) -> list[str]:
+    """Import the benchmark modules; returns the ones that failed to import (reported, not
+    fatal, so one broken frontend does not hide every other row)."""
+    import fnmatch
+
     import benchmarks
 
+    failed = []
     for info in sorted(pkgutil.iter_modules(benchmarks.__path__), key=lambda i: i.name):
-        if info.name.startswith("bench_") or info.name == "peaks":
+        if not (info.name.startswith("bench_") or info.name == "peaks"):
+            continue
+        group = info.name.removeprefix("bench_")
+        if only and info.name != "peaks" and not any(
+                fnmatch.fnmatch(group, o) for o in only.split(",")):
+            continue
+        try:
             importlib.import_module(f"benchmarks.{info.name}")
+        except Exception as exc:
+            print(f"[{info.name}] import FAILED: {type(exc).__name__}: {exc}", file=sys.stderr)
+            failed.append(info.name)
+    return failed
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -34,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
     device = args.device
     if device == "auto":
         device = "cuda:0" if wp.is_cuda_available() else "cpu"
-    load_all()
+    failed = load_all(args.only)
     save = (lambda rows_so_far: dump(rows_so_far, args.json, device=device)) if args.json else None
     rows = run(device=device, smoke=args.smoke, only=args.only, quick=args.quick,
                log=lambda m: print(m, file=sys.stderr, flush=True), on_group=save)
@@ -42,6 +57,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         dump(rows, args.json, device=device)
     bad = [r for r in rows if not r.finite_positive()]
+    if failed:
+        print(f"benchmark modules that failed to import: {', '.join(failed)}", file=sys.stderr)
+        return 1
     if bad:
         print(f"{len(bad)} rows without a finite positive figure:", file=sys.stderr)
         for r in bad:
