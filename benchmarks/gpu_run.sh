@@ -11,7 +11,7 @@ mkdir -p "$OUT"
 export PYTHONUNBUFFERED=1 NCCL_NVLS_ENABLE=0
 if [ -d .gl ]; then for f in .gl/*.deb; do dpkg -x "$f" /; done; ldconfig; fi
 export __EGL_VENDOR_LIBRARY_FILENAMES=${__EGL_VENDOR_LIBRARY_FILENAMES:-/usr/local/nvidia/share/glvnd/egl_vendor.d/10_nvidia.json}
-if [ ! -d /tmp/site/warp ]; then
+if [ "${SKIP_INSTALL:-0}" != 1 ] && [ ! -d /tmp/site/warp ]; then
   mkdir -p /tmp/gpuwhl && cat /tmp/gpuparts/chunk.* | tar xf - -C /tmp/gpuwhl \
     && python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/site /tmp/gpuwhl/*.whl \
     || { echo "wheel install failed"; exit 2; }
