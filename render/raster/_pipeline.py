@@ -701,30 +701,21 @@ def interpolate_fragment(
 
 
 @wp.func
-def fragment_color(
-    s: Surface, t: int, e0: float, e1: float, e2: float,
-    materials: wp.array[SurfaceMaterial], lights: Lights,
-    eye: wp.vec3, ortho: int, view_dir: wp.vec3,
+def textured_color(
+    s: Surface, t: int, e0: float, e1: float, e2: float, m: SurfaceMaterial, lights: Lights,
+    p: wp.vec3, n: wp.vec3, v: wp.vec3, tri: wp.vec3i, b: wp.vec3, iw: wp.vec3, fl: int,
+    base: wp.vec3, lit: wp.vec3,
 ):
-    """Perspective-correct interpolation of triangle t's attributes at a sample with edge
-    values e, then the material's fragment function. Returns (rgba, material)."""
-    b, tri, m, p, n, base, lit, iw, fl = interpolate_fragment(
-        s.siw, s.flags, s.bary, s.src, s.tris, s.tri_material, s.wpos, s.wnrm, s.base, s.lit,
-        materials, t, e0, e1, e2)
-    v = wp.normalize(eye - p)
-    if ortho != 0:
-        v = -view_dir
-    if m.textured == 0 and m.premultiplied == 0:
-        # the plain path without the call that passes the texture structs by value (the
-        # CPU compiler does not inline it): the same result as shade_textured gives
-        return shade_fragment(lights, m, p, n, v, wp.vec2(0.0), base, lit), m
+    """The fragment function of textured / premultiplied materials (the mapping stage),
+    from ``interpolate_fragment``'s outputs. Plain materials take ``shade_fragment``
+    directly: this call copies the Surface struct by value."""
     bx = wp.vec3(-1.0e30)  # barycentrics one sample right / below (texture derivatives)
     by = wp.vec3(-1.0e30)
     if (m.textured & 2) != 0:  # trilinear, bump or normal map: uv derivatives
         bx, by = neighbour_bary(iw, s.sx[t], s.sy[t], e0, e1, e2, fl & FLAG_SWAP,
                                 s.bary[3 * t], s.bary[3 * t + 1], s.bary[3 * t + 2])
     return shade_textured(lights, m, s.tex, p, n, v, tri, b, bx, by, s.wpos, s.uv, s.mpos,
-                          s.mnrm, s.wtan, base, lit), m
+                          s.mnrm, s.wtan, base, lit)
 
 
 @wp.kernel
@@ -747,8 +738,20 @@ def shade_fragments(
     px = wp.int64(x * SUBPIXEL + HALF_SUBPIXEL)
     py = wp.int64(y * SUBPIXEL + HALF_SUBPIXEL)
     inside, e0, e1, e2 = coverage(surface.sx[t], surface.sy[t], px, py)
-    rgba, m = fragment_color(surface, t, float(e0), float(e1), float(e2), materials, lights,
-                             eye, ortho, view_dir)
+    f0, f1, f2 = float(e0), float(e1), float(e2)
+    b, tri, m, p, n, base, lit, iw, fl = interpolate_fragment(
+        surface.siw, surface.flags, surface.bary, surface.src, surface.tris,
+        surface.tri_material, surface.wpos, surface.wnrm, surface.base, surface.lit,
+        materials, t, f0, f1, f2)
+    v = wp.normalize(eye - p)
+    if ortho != 0:
+        v = -view_dir
+    rgba = wp.vec4(0.0)
+    if m.textured == 0 and m.premultiplied == 0:
+        rgba = shade_fragment(lights, m, p, n, v, wp.vec2(0.0), base, lit)
+    else:
+        rgba = textured_color(surface, t, f0, f1, f2, m, lights, p, n, v, tri, b, iw, fl,
+                              base, lit)
     color[y, x] = wp.vec4(rgba[0], rgba[1], rgba[2], 1.0)
 
 
@@ -789,8 +792,8 @@ def blend_fragments(
         if inside:
             z = edge_depth(sz[t], e0, e1, e2, surface.inv_area[t])
             if depth_test(depth_func, z, zbuf):
-                # fragment_color's body without its Surface argument (a by-value struct
-                # copy per fragment): the same arithmetic, the same bits
+                # the arrays of the Surface one by one (not a by-value copy of the struct
+                # per fragment); textured materials take textured_color
                 f0, f1, f2 = float(e0), float(e1), float(e2)
                 b, tri, m, p, n, base, lit, iw, fl = interpolate_fragment(
                     surface.siw, surface.flags, surface.bary, surface.src, surface.tris,
@@ -803,15 +806,8 @@ def blend_fragments(
                 if m.textured == 0 and m.premultiplied == 0:
                     src = shade_fragment(lights, m, p, n, v, wp.vec2(0.0), base, lit)
                 else:
-                    bx = wp.vec3(-1.0e30)
-                    by = wp.vec3(-1.0e30)
-                    if (m.textured & 2) != 0:
-                        bx, by = neighbour_bary(iw, surface.sx[t], surface.sy[t], f0, f1, f2,
-                                                fl & FLAG_SWAP, surface.bary[3 * t],
-                                                surface.bary[3 * t + 1], surface.bary[3 * t + 2])
-                    src = shade_textured(lights, m, surface.tex, p, n, v, tri, b, bx, by,
-                                         surface.wpos, surface.uv, surface.mpos, surface.mnrm,
-                                         surface.wtan, base, lit)
+                    src = textured_color(surface, t, f0, f1, f2, m, lights, p, n, v, tri, b,
+                                         iw, fl, base, lit)
                 dst = blend(src, dst, m)
                 if m.depth_write != 0:
                     zbuf = z

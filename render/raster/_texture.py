@@ -88,25 +88,33 @@ def wrap_index(i: int, n: int, mode: int):
 
 
 @wp.func
-def fetch(tex: Textures, tid: int, level: int, i: int, j: int):
-    """Texel (i, j) of level ``level`` (global level id) of texture ``tid``, wrapped."""
-    w = tex.level_width[level]
-    h = tex.level_height[level]
-    ii = wrap_index(i, w, tex.wrap_s[tid])
-    jj = wrap_index(j, h, tex.wrap_t[tid])
+def fetch(texels: wp.array[wp.vec4], offset: int, w: int, h: int, wrap_s: int, wrap_t: int,
+          border: wp.vec4, i: int, j: int):
+    """Texel (i, j) of a level (its first texel at ``offset``, w x h) under the texture's
+    wrap modes and border color. Plain arguments: a Warp function call copies a struct
+    argument (``Textures``) by value, which the CPU compiler does not elide per texel."""
+    ii = wrap_index(i, w, wrap_s)
+    jj = wrap_index(j, h, wrap_t)
     if ii < 0 or jj < 0:
-        return tex.border[tid]
-    return tex.texels[tex.level_offset[level] + jj * w + ii]
+        return border
+    return texels[offset + jj * w + ii]
 
 
 @wp.func
 def sample_level(tex: Textures, tid: int, level: int, u: float, v: float, linear: int):
     """NEAREST (linear = 0) or LINEAR sample of one mip level (0 = the base image)."""
     lv = tex.first_level[tid] + level
-    w = float(tex.level_width[lv])
-    h = float(tex.level_height[lv])
+    wi = tex.level_width[lv]
+    hi = tex.level_height[lv]
+    w = float(wi)
+    h = float(hi)
+    off = tex.level_offset[lv]
+    ws = tex.wrap_s[tid]
+    wt = tex.wrap_t[tid]
+    bc = tex.border[tid]
     if linear == 0:
-        return fetch(tex, tid, lv, int(wp.floor(u * w)), int(wp.floor(v * h)))
+        return fetch(tex.texels, off, wi, hi, ws, wt, bc, int(wp.floor(u * w)),
+                     int(wp.floor(v * h)))
     x = u * w - 0.5
     y = v * h - 0.5
     x0 = wp.floor(x)
@@ -115,10 +123,10 @@ def sample_level(tex: Textures, tid: int, level: int, u: float, v: float, linear
     b = y - y0
     i = int(x0)
     j = int(y0)
-    c00 = fetch(tex, tid, lv, i, j)
-    c10 = fetch(tex, tid, lv, i + 1, j)
-    c01 = fetch(tex, tid, lv, i, j + 1)
-    c11 = fetch(tex, tid, lv, i + 1, j + 1)
+    c00 = fetch(tex.texels, off, wi, hi, ws, wt, bc, i, j)
+    c10 = fetch(tex.texels, off, wi, hi, ws, wt, bc, i + 1, j)
+    c01 = fetch(tex.texels, off, wi, hi, ws, wt, bc, i, j + 1)
+    c11 = fetch(tex.texels, off, wi, hi, ws, wt, bc, i + 1, j + 1)
     return (c00 * (1.0 - a) + c10 * a) * (1.0 - b) + (c01 * (1.0 - a) + c11 * a) * b
 
 
@@ -270,7 +278,7 @@ def neighbour_bary(iw: wp.vec3, sx: wp.vec3i, sy: wp.vec3i, e0: float, e1: float
 @wp.func
 def persp_bary(iw: wp.vec3, e0: float, e1: float, e2: float, swap: int, b0: wp.vec3,
                b1: wp.vec3, b2: wp.vec3):
-    """Perspective-correct barycentrics as the pipeline's fragment_color computes them."""
+    """Perspective-correct barycentrics as the pipeline's interpolate_fragment computes them."""
     l0 = e0 * iw[0]
     l1 = e1 * iw[1]
     l2 = e2 * iw[2]
