@@ -21,17 +21,27 @@ LIGHT_SPOT = wp.constant(int(LightKind.SPOT))
 
 
 @wp.struct
+class LightData:
+    """One light, as the kernels read it (``Lights.data[k]``)."""
+
+    kind: int
+    position: wp.vec3
+    direction: wp.vec3  # unit, the way the light travels
+    ambient: wp.vec3
+    diffuse: wp.vec3
+    specular: wp.vec3
+    attenuation: wp.vec3  # (a, b, c)
+    cos_cutoff: float
+    exponent: float
+
+
+@wp.struct
 class Lights:
+    """The frame's lights: one array of ``LightData`` (not one array per field), so the
+    struct a Warp function call copies by value per fragment is 64 bytes, not 600."""
+
     count: int
-    kind: wp.array[wp.int32]
-    position: wp.array[wp.vec3]
-    direction: wp.array[wp.vec3]  # unit, the way the light travels
-    ambient: wp.array[wp.vec3]
-    diffuse: wp.array[wp.vec3]
-    specular: wp.array[wp.vec3]
-    attenuation: wp.array[wp.vec3]  # (a, b, c)
-    cos_cutoff: wp.array[float]
-    exponent: wp.array[float]
+    data: wp.array[LightData]
 
 
 @wp.struct
@@ -124,37 +134,41 @@ def shade(lights: Lights, p: wp.vec3, n: wp.vec3, v: wp.vec3, kd: wp.vec3, m: Su
     c = m.emission
     ka, ks, shininess, blinn = m.ka, m.ks, m.shininess, m.blinn
     for k in range(lights.count):
-        c = c + light_term(lights.kind[k], lights.ambient[k], lights.position[k],
-                           lights.direction[k], lights.diffuse[k], lights.specular[k],
-                           lights.attenuation[k], lights.cos_cutoff[k], lights.exponent[k],
+        ld = lights.data[k]
+        c = c + light_term(ld.kind, ld.ambient, ld.position, ld.direction, ld.diffuse,
+                           ld.specular, ld.attenuation, ld.cos_cutoff, ld.exponent,
                            p, n, v, kd, ka, ks, shininess, blinn)
     return c
 
 
 def make_lights(lights: list[Light], device) -> Lights:
-    """Pack frame lights into the struct the kernels read."""
+    """Pack frame lights into the struct the kernels read (values rounded to float32 as
+    NumPy rounds them)."""
     L = Lights()
-    n = len(lights)
-    L.count = n
+    L.count = len(lights)
 
-    def arr(vals, dtype, shape):
-        return wp.array(np.asarray(vals, np.float32).reshape(shape), dtype=dtype, device=device)
+    def v3(x):
+        return wp.vec3(*np.asarray(x, np.float32).reshape(3))
 
-    L.kind = wp.array(np.array([int(li.kind) for li in lights], np.int32), dtype=wp.int32,
-                      device=device)
-    L.position = arr([li.position for li in lights], wp.vec3, (-1, 3))
-    dirs = []
+    data = []
     for li in lights:
+        ld = LightData()
+        ld.kind = int(li.kind)
+        ld.position = v3(li.position)
         d = np.asarray(li.direction, np.float64)
         nd = np.linalg.norm(d)
-        dirs.append(d / nd if nd > 0 else np.array([0.0, -1.0, 0.0]))
-    L.direction = arr(dirs, wp.vec3, (-1, 3))
-    L.ambient = arr([li.ambient for li in lights], wp.vec3, (-1, 3))
-    L.diffuse = arr([li.diffuse for li in lights], wp.vec3, (-1, 3))
-    L.specular = arr([li.specular for li in lights], wp.vec3, (-1, 3))
-    L.attenuation = arr([li.attenuation for li in lights], wp.vec3, (-1, 3))
-    L.cos_cutoff = arr([np.cos(li.spot_cutoff) for li in lights], wp.float32, (n,))
-    L.exponent = arr([li.spot_exponent for li in lights], wp.float32, (n,))
+        ld.direction = v3(d / nd if nd > 0 else np.array([0.0, -1.0, 0.0]))
+        ld.ambient = v3(li.ambient)
+        ld.diffuse = v3(li.diffuse)
+        ld.specular = v3(li.specular)
+        ld.attenuation = v3(li.attenuation)
+        ld.cos_cutoff = float(np.float32(np.cos(li.spot_cutoff)))
+        ld.exponent = float(np.float32(li.spot_exponent))
+        data.append(ld)
+    if data:
+        L.data = wp.array(data, dtype=LightData, device=device)
+    else:
+        L.data = wp.zeros(1, dtype=LightData, device=device)
     return L
 
 
