@@ -228,6 +228,17 @@ def cmd_schema() -> int:
     return 0
 
 
+def cmd_preview(args) -> int:
+    from render.preview import preview
+
+    path = preview(args.scene, overrides=args.overrides, device=args.device,
+                   off_screen=args.off_screen, frames=args.frames, out_dir=args.out,
+                   video=args.video, window_size=args.resolution, point_style=args.points)
+    if path is not None:
+        print(f"wrote {path}")
+    return EXIT_OK
+
+
 def main(argv: list[str] | None = None) -> int:
     import warp as wp
 
