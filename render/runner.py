@@ -174,8 +174,9 @@ def run_shot(shot: Shot, opts: RunOptions) -> RunSummary:
     if not opts.quiet:
         from tqdm import tqdm
 
+        # a bar only on a terminal: logs and CI output get the summary line alone
         progress = tqdm(total=total + 1, initial=first_frame, unit="frame", desc=shot.name,
-                        file=sys.stderr, leave=False)
+                        file=sys.stderr, leave=False, disable=not sys.stderr.isatty())
     try:
         if not opts.resume:
             emit()
