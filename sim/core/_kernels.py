@@ -160,6 +160,18 @@ def guard_check(tid: int, x: wp.vec3, v: wp.vec3, substep: int, guard: GuardPara
 
 
 @wp.func
+def passive_step(alive: wp.int32, inv_mass: float, x: wp.vec3, v: wp.vec3, dt: float):
+    """The rule for particles that feel no forces, shared by every integrator: a dead slot
+    stays where it is, a kinematic one (mass 0) moves with its own (animated) velocity.
+    Returns (1, new x) for such a particle (its v is unchanged), (0, x) for a dynamic one."""
+    if alive == 0:
+        return int(1), x
+    if inv_mass == 0.0:
+        return int(1), x + v * dt
+    return int(0), x
+
+
+@wp.func
 def finish_particle(
     tid: int, x: wp.vec3, v: wp.vec3, radius: float, colliders: ColliderParams,
     guard: GuardParams, substep: int,
@@ -216,13 +228,10 @@ def integrate_euler(
     advance_time(tid, time_in, time_out, dt)
     x = x_in[tid]
     v = v_in[tid]
-    if alive[tid] == 0:
-        x_out[tid] = x
-        v_out[tid] = v
-        return
     w = inv_mass[tid]
-    if w == 0.0:  # kinematic: moves with its own velocity, feels nothing
-        x_out[tid] = x + v * dt
+    passive, x_passive = passive_step(alive[tid], w, x, v, dt)
+    if passive != 0:
+        x_out[tid] = x_passive
         v_out[tid] = v
         return
     a = total_accel(tid, v, mass[tid], w, f_in, params)

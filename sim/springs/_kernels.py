@@ -33,6 +33,7 @@ from sim.core._kernels import (
     finish_particle,
     guard_check,
     local_force,
+    passive_step,
 )
 
 GROUP_BITS = 4
@@ -203,21 +204,19 @@ def step_semi_implicit(
         fo = f_other[tid]
         if has_other == 2:
             f_other[tid] = wp.vec3(0.0)
-    if alive[tid] == 0:
-        x_out[tid] = x
-        v_out[tid] = v
-        return
-    if w == 0.0:  # kinematic: follows its own (animated) velocity
-        x_out[tid] = x + v * dt
+    passive, x_passive = passive_step(alive[tid], w, x, v, dt)
+    if passive != 0:  # dead, or kinematic following its own (animated) velocity
+        x_out[tid] = x_passive
         v_out[tid] = v
         return
     f = fo
     if has_other != 2:
         f = f + spring_gather(tid, x, v, base, count, stride, codes, rest, group_kc, x_in, v_in)
     # The epilogue stays written out in both fused step kernels instead of calling the
-    # core's finish_particle: that runs the full guard check (isfinite of x and v) on every
-    # particle, this one only when a NaN-safe speed test fails, and skips collide() without
-    # colliders. Measured (CPU, this machine, 96^2 cloth + ground + sphere, median of 9):
+    # core's finish_particle, which skips no collide() call without colliders. (When this
+    # was measured, finish_particle also ran the full guard check on every particle; the
+    # core's guard now has the same NaN-safe one-compare fast path, so re-measure before
+    # switching.) Measured (CPU, this machine, 96^2 cloth + ground + sphere, median of 9):
     # finish_particle made the step 15% slower (serial 0.62 vs 0.54 ms, gather 0.93 vs
     # 0.85 ms); the extra time is the unconditional guard check, not the struct copy (the
     # same with collide() + guard_check() inlined).
@@ -286,12 +285,9 @@ def _make_step_serial(has_drag: bool, has_colliders: bool):
             fs = fs + fe
             f_acc[j] = f_acc[j] - fe
         w = inv_mass[tid]
-        if alive[tid] == 0:
-            x_out[tid] = x
-            v_out[tid] = v
-            return
-        if w == 0.0:
-            x_out[tid] = x + v * dt
+        passive, x_passive = passive_step(alive[tid], w, x, v, dt)
+        if passive != 0:
+            x_out[tid] = x_passive
             v_out[tid] = v
             return
         a = params.gravity + fs * w
@@ -586,12 +582,9 @@ def bw_finish(
     advance_time(tid, time_in, time_out, h)
     x = x_in[tid]
     v = v_in[tid]
-    if alive[tid] == 0:
-        x_out[tid] = x
-        v_out[tid] = v
-        return
-    if inv_mass[tid] == 0.0:
-        x_out[tid] = x + v * h
+    passive, x_passive = passive_step(alive[tid], inv_mass[tid], x, v, h)
+    if passive != 0:
+        x_out[tid] = x_passive
         v_out[tid] = v
         return
     v_new = v + dv[tid]
