@@ -350,6 +350,85 @@ def test_large_step_drape_rests_near_the_converged_small_step_one():
         assert s.diagnostics()["kinetic"] < 1e-2 * e_ref[-1]  # (nearly) at rest
 
 
+def _drape(overrides, seconds):
+    """The shipped cloth_drape scene at 16x16 (its 40x40 at this size): energies after every
+    frame and the simulator."""
+    import render
+
+    shot = render.load("cloth_drape", overrides=["cloth[0].resolution=[16,16]", *overrides],
+                       device="cpu")
+    s = shot.simulator
+    e = [s.diagnostics()["energy"]]
+    for _ in range(int(round(seconds * s.fps))):
+        s.step_frame()
+        e.append(s.diagnostics()["energy"])
+    return np.asarray(e), s
+
+
+def test_cloth_drape_at_a_tenth_of_a_second_checks_its_energy():
+    """Issue 14: the shipped drape taken in 1/10 s steps. A fixed number of Newton
+    iterations does not converge there (the implicit step without the check rises 0.7 %
+    here, 28 % at 40x40, and rests tangled); the energy-checked step splits a step whose
+    total energy rose, so the energy never rises and the drape rests where a converged
+    small-step run of an independent integrator (semi-implicit Euler below its explicit
+    bound, with its own contact model) rests."""
+    e, s = _drape(["sim.fps=10", "sim.substeps=1"], 3.0)
+    assert s.solver.adaptive and s.solver.halvings > 0  # the check engaged
+    assert s.solver.steps_unresolved == 0
+    rise = e[1:] - np.minimum.accumulate(e[:-1])
+    assert rise.max() <= 1e-3 * e[0] and e.max() <= e[0] * (1 + 1e-3)
+    e_ref, s_ref = _drape(["sim.fps=240", "sim.substeps=1", "sim.solver=springs",
+                           "spring_solver.auto_substeps=true",
+                           "spring_solver.cg_iterations=40"], 3.0)  # (the default: unused)
+    assert s_ref.solver.inner_steps(1 / 240) >= 6  # the reference really is small-step
+    assert e[-1] == pytest.approx(e_ref[-1], rel=0.05)
+    x = s.state.particle_x.numpy()
+    assert np.linalg.norm(x - [0.0, 0.6, 0.0], axis=1).min() >= 0.512 - 1e-4
+    assert x[:, 1].min() >= 0.012 - 1e-4
+
+
+def test_energy_checked_steps_resume_exactly(tmp_path):
+    """The step-size level the energy check remembers goes into checkpoints: 20 frames
+    straight equal 15 frames, a checkpoint, a fresh simulator and 5 more."""
+    import render
+
+    over = ["cloth[0].resolution=[12,12]", "sim.fps=10", "sim.substeps=1"]
+    a = render.load("cloth_drape", overrides=over, device="cpu").simulator
+    a.run(20)
+    b = render.load("cloth_drape", overrides=over, device="cpu").simulator
+    b.run(15)
+    assert b.solver.state_dict()["level"] > 0  # the resume point is inside a split phase
+    b.save_checkpoint(tmp_path / "c.npz")
+    c = render.load("cloth_drape", overrides=over, device="cpu").simulator
+    c.load_checkpoint(tmp_path / "c.npz")
+    c.run(5)
+    assert a.solver.halvings > b.solver.halvings  # and splits follow it
+    assert np.array_equal(c.state.particle_x.numpy(), a.state.particle_x.numpy())
+
+
+def test_energy_check_is_only_for_passive_models():
+    """A driven pin or wind feeds energy in: such models take the plain step by default
+    (the check would reject honest steps); the option can be set either way."""
+    def model(driven, wind=False):
+        b = sim.ModelBuilder()
+        body = sim.add_cloth_grid(b, corner=(0, 2, 0), edge_u=(1, 0, 0), edge_v=(0, -1, 0),
+                                  resolution=(4, 4), mass=0.1, stiffness=20.0,
+                                  pin_edge="v_min")
+        if driven:
+            sim.add_kinematic_driver(b, body.pinned, sim.Oscillation(amplitude=(0.3, 0, 0),
+                                                                     frequency=0.5))
+        if wind:
+            b.add_drag(linear=0.1)
+            b.set_wind((3.0, 0.0, 0.0))
+        b.add_ground()
+        return b.finalize("cpu")
+
+    assert sim.make_solver("springs_implicit", model(False)).adaptive
+    assert not sim.make_solver("springs_implicit", model(True)).adaptive
+    assert not sim.make_solver("springs_implicit", model(False, wind=True)).adaptive
+    assert sim.make_solver("springs_implicit", model(True), adaptive=True).adaptive
+
+
 def test_friction_holds_cloth_on_a_slope_box():
     def slide(friction):
         b = sim.ModelBuilder(gravity=(3.0, -9.81, 0.0))  # tilted gravity = a slope

@@ -282,8 +282,10 @@ class Simulator:
             sd = getattr(c, "state_dict", None)
             if sd is not None:
                 ctl[str(i)] = sd()
+        solver_sd = getattr(self.solver, "state_dict", None)
         info = {"frame": self.frame, "fps": self.fps, "substeps": self.substeps,
                 "forces_valid": self.state.forces_valid, "controllers": ctl,
+                "solver": solver_sd() if solver_sd is not None else {},
                 "particle_count": self.model.particle_count, "meta": meta or {}}
         data["info"] = np.frombuffer(json.dumps(info).encode(), dtype=np.uint8)
         buf = io.BytesIO()
@@ -323,5 +325,7 @@ class Simulator:
             d = info["controllers"].get(str(i))
             if d is not None:
                 c.load_state_dict(d)
+        if info.get("solver") and hasattr(self.solver, "load_state_dict"):
+            self.solver.load_state_dict(info["solver"])
         self.frame = int(info["frame"])
         return info

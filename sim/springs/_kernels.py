@@ -160,6 +160,43 @@ def spring_energy(
 
 
 @wp.kernel
+def state_energy(
+    # Model:
+    mass: wp.array[float],
+    gravity: wp.vec3,
+    base: wp.array[wp.int32],
+    count: wp.array[wp.int32],
+    stride: int,
+    codes: wp.array[wp.int32],
+    rest: wp.array[float],
+    group_kc: wp.array[wp.vec2],
+    # State in:
+    x: wp.array[wp.vec3],
+    v: wp.array[wp.vec3],
+    alive: wp.array[wp.int32],
+    slot: int,
+    # Out:
+    energy: wp.array[wp.float64],
+):
+    """Kinetic + uniform-gravity + elastic energy of one state into ``energy[slot]`` (the
+    implicit solver's step acceptance test); each particle adds its own terms and half of
+    each of its springs."""
+    i = wp.tid()
+    if alive[i] == 0:
+        return
+    m = mass[i]
+    vi = v[i]
+    xi = x[i]
+    e_sum = 0.5 * m * wp.dot(vi, vi) - m * wp.dot(gravity, xi)
+    for k_ in range(count[i]):
+        e = base[i] + k_ * stride
+        code = codes[e]
+        dl = wp.length(x[code >> GROUP_BITS] - xi) - rest[e]
+        e_sum += 0.25 * group_kc[code & GROUP_MASK][0] * dl * dl
+    wp.atomic_add(energy, slot, wp.float64(e_sum))
+
+
+@wp.kernel
 def step_semi_implicit(
     # Model:
     mass: wp.array[float],

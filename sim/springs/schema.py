@@ -244,6 +244,13 @@ class SpringSolverSection(Section):
                     "colliders)")
     auto_substeps: bool = Field(
         False, description="springs: split each step below 0.9x the explicit bound")
+    adaptive: bool | None = Field(
+        None, description="springs_implicit: check each step's total energy and split a "
+                          "step whose energy rose in two halves, down to max_halvings "
+                          "(default: on for passive scenes with colliders)")
+    max_halvings: int = Field(4, ge=0, le=10,
+                              description="springs_implicit: the most times an energy-checked "
+                                          "step is halved (4: down to 1/16 of it)")
 
 
 def _unique_name(names, i, name):
@@ -534,7 +541,16 @@ def _build_solver(s: SpringSolverSection | None, ctx: BuildContext) -> None:
         ctx.solver_options["cg_iterations"] = s.cg_iterations
         if s.newton_iterations is not None:
             ctx.solver_options["newton_iterations"] = s.newton_iterations
+        if s.adaptive is not None:
+            ctx.solver_options["adaptive"] = s.adaptive
+        ctx.solver_options["max_halvings"] = s.max_halvings
         return
+    for key in ("adaptive", "max_halvings"):
+        value = getattr(s, key)
+        if value != SpringSolverSection.model_fields[key].default:
+            raise BuildError(f"spring_solver.{key}", f"{key} applies to solver "
+                             "\"springs_implicit\" (solver \"springs\" takes explicit steps "
+                             "below its stability bound)", value)
     if s.newton_iterations is not None:
         raise BuildError("spring_solver.newton_iterations", "newton_iterations applies to "
                          "solver \"springs_implicit\" (solver \"springs\" has no Newton "
@@ -565,7 +581,8 @@ register_section("waves", WavesSection, build=_build_waves, order=50,
 register_section("self_repulsion", SelfRepulsionSection, build=_build_repulsion, order=52,
                  doc="particle self-repulsion of the spring bodies (neighbour grid)")
 register_section("spring_solver", SpringSolverSection, build=_build_solver, order=55,
-                 doc="spring solver options: cg_iterations, newton_iterations, auto_substeps")
+                 doc="spring solver options: cg_iterations, newton_iterations, adaptive, "
+                     "max_halvings, auto_substeps")
 
 
 # -- memory estimates before allocation (sim/limits.py) -------------------------------------

@@ -266,11 +266,13 @@ class SolverImplicitSprings(_SpringSolverBase):
             on the CPU) instead of rebuilding it in every mat-vec (default on CUDA).
     """
 
+    MAX_RECORDED = 64  # energy-checked steps use a few (state pair, dt) keys per level
     CONTACT_NEWTON = 6  # measured: fewer let a 1/10 s cloth drop gain up to 0.2 % energy
 
     def __init__(self, model, *, cg_iterations: int = 40, newton_iterations: int | None = None,
                  store_hessian: bool | None = None,
-                 integrator: Integrator | str | None = None) -> None:
+                 integrator: Integrator | str | None = None, adaptive: bool | None = None,
+                 max_halvings: int = 4, energy_rtol: float = 1e-6) -> None:
         super().__init__(model)
         if integrator is not None:
             raise ValueError(
@@ -285,6 +287,25 @@ class SolverImplicitSprings(_SpringSolverBase):
             raise ValueError("newton_iterations must be >= 1")
         self.cg_iterations = int(cg_iterations)
         self.newton_iterations = int(newton_iterations)
+        if adaptive is None:
+            adaptive = model.colliders_active and self.is_passive(model)
+        if max_halvings < 0:
+            raise ValueError("max_halvings must be >= 0")
+        self.adaptive = bool(adaptive)
+        self.max_halvings = int(max_halvings)
+        self.energy_rtol = float(energy_rtol)
+        self.steps_taken = 0  # accepted (sub)steps of the energy-checked path
+        self.halvings = 0  # steps rejected and split in two
+        self.steps_unresolved = 0  # accepted at max_halvings with the energy still rising
+        self._mids: list = []
+        self._level = 0  # halvings the next energy-checked step starts at
+        self._calm = 0
+        self._deepest = 0
+        x0 = model.particle_x0.numpy() if model.particle_count else np.zeros((1, 3))
+        mass = float(model.particle_mass.numpy().sum()) if model.particle_count else 0.0
+        extent = float(np.linalg.norm(x0.max(0) - x0.min(0))) if x0.size else 0.0
+        # energy scale of the acceptance tolerance: lifting the whole mass by its extent
+        self._energy_scale = mass * float(np.linalg.norm(model.gravity)) * extent
         n = model.particle_count
         d = model.device
         self._n_pad = -(-max(n, 1) // K.REDUCE_BLOCK) * K.REDUCE_BLOCK
@@ -304,6 +325,7 @@ class SolverImplicitSprings(_SpringSolverBase):
             self.con_g = wp.zeros(n, dtype=wp.vec3)  # (mode, gap [m], friction)
             self._pq_scratch = wp.zeros(1, dtype=wp.float32)
             self.phi = wp.zeros(K.LINE_SEARCH_COUNT, dtype=wp.float64)
+            self._e = wp.zeros(1, dtype=wp.float64)
             # CPU: keep each spring end's Hessian block (16 B) instead of rebuilding it from
             # x in every iteration; CUDA rebuilds it (arithmetic is cheaper than bandwidth)
             self.store_hess = (not d.is_cuda) if store_hessian is None else bool(store_hessian)
@@ -316,51 +338,169 @@ class SolverImplicitSprings(_SpringSolverBase):
         if n == 0:
             wp.copy(state_out.time, state_in.time)
             return
-        self._replay(self._key(state_in, state_out, dt), int(substep),
-                     lambda seq: self._build_step(seq, state_in, state_out, float(dt), substep))
+        if self.adaptive:
+            self._controlled_step(state_in, state_out, float(dt), int(substep))
+        else:
+            self._step_once(state_in, state_out, float(dt), int(substep))
         state_out.forces_valid = False
         _carry(state_in, state_out)
 
-    def _build_step(self, seq, state_in, state_out, h: float, substep: int) -> None:
+    def _step_once(self, state_in, state_out, h: float, substep: int) -> None:
+        self._replay(self._key(state_in, state_out, h), substep,
+                     lambda seq: self._build_step(seq, state_in, state_out, h, substep))
+
+    # -- energy-checked steps (passive models with colliders) ------------------------------
+    @staticmethod
+    def is_passive(model) -> bool:
+        """No source of energy: no controllers (emitters, drivers, animation), no wind, and
+        every coupled force besides the springs has an ``energy`` (is conservative)."""
+        if model.controllers:
+            return False
+        if any(w != 0.0 for w in model.wind):
+            return False
+        springs = find_springs(model)
+        return all(f is springs or hasattr(f, "energy") for f in model.forces)
+
+    def energy(self, state) -> float:
+        """Kinetic + gravity + elastic (+ other conservative forces') energy of ``state``
+        [J], in float64 (synchronizes)."""
         m = self.model
-        n = m.particle_count
-        has_other = 1 if self.others else 0
-        if has_other:
+        sp = self.springs
+        self._e.zero_()
+        wp.launch(K.state_energy, dim=m.particle_count,
+                  inputs=[m.particle_mass, wp.vec3(*m.gravity), *sp.kernel_args(),
+                          state.particle_x, state.particle_v, state.particle_alive, 0],
+                  outputs=[self._e], device=m.device)
+        e = float(self._e.numpy()[0])
+        for f in self.others:
+            e += float(f.energy(m, state))
+        return e
+
+    GROW_AFTER = 2  # calm steps (no split) before the controller tries a longer step again
+
+    def _controlled_step(self, state_in, state_out, dt: float, substep: int) -> None:
+        """``dt`` as 2^level energy-checked steps, ``level`` remembered between steps (the
+        last step's finest accepted split; one level coarser after GROW_AFTER calm steps),
+        so a hard phase pays for its rejected tries once, not at every step."""
+        level = min(self._level, self.max_halvings)
+        k = 1 << level
+        self._deepest = level
+        src, e = state_in, None
+        for j in range(k):
+            dst = state_out if j == k - 1 else self._mid_state(self.max_halvings + 1 + j % 2,
+                                                               state_in)
+            e = self._adaptive_step(src, dst, dt / k, substep, level, e)
+            if dst is not state_out:
+                _carry(state_in, dst)
+            src = dst
+        if self._deepest > level:
+            self._level, self._calm = self._deepest, 0
+        elif level > 0:
+            self._calm += 1
+            if self._calm >= self.GROW_AFTER:
+                self._level, self._calm = level - 1, 0
+
+    def state_dict(self) -> dict:
+        """Host state that a resumed run needs to take the same steps (checkpoints)."""
+        return {"level": self._level, "calm": self._calm}
+
+    def load_state_dict(self, d: dict) -> None:
+        self._level, self._calm = int(d.get("level", 0)), int(d.get("calm", 0))
+
+    def _mid_state(self, depth: int, like):
+        while len(self._mids) <= depth:
+            s = State()
+            d = self.model.device
+            n = self.model.particle_count
+            s.particle_x = wp.zeros(n, dtype=wp.vec3, device=d)
+            s.particle_v = wp.zeros(n, dtype=wp.vec3, device=d)
+            s.particle_f = wp.zeros(n, dtype=wp.vec3, device=d)
+            s.time = wp.zeros(1, dtype=wp.float64, device=d)
+            self._mids.append(s)
+        s = self._mids[depth]
+        s.particle_alive, s.particle_age, s.particle_color = (
+            like.particle_alive, like.particle_age, like.particle_color)
+        s.extra = like.extra
+        return s
+
+    def _adaptive_step(self, src, dst, h: float, substep: int, depth: int, e_src):
+        """One step of ``h``, accepted when the total energy did not rise (a passive model
+        can only lose energy; a rise is the Newton/contact iteration failing at this step
+        size); else two steps of ``h / 2`` from ``src`` again, down to ``max_halvings``.
+        Returns the energy of ``dst``."""
+        if e_src is None:
+            e_src = self.energy(src)
+        self._step_once(src, dst, h, substep)
+        e_dst = self.energy(dst)
+        tol = self.energy_rtol * (abs(e_src) + self._energy_scale)
+        if e_dst <= e_src + tol or depth >= self.max_halvings:
+            self.steps_taken += 1
+            if e_dst > e_src + tol:
+                self.steps_unresolved += 1
+            return e_dst
+        self.halvings += 1
+        self._deepest = max(self._deepest, depth + 1)
+        mid = self._mid_state(depth, src)
+        _carry(src, mid)
+        e_mid = self._adaptive_step(src, mid, 0.5 * h, substep, depth + 1, e_src)
+        return self._adaptive_step(mid, dst, 0.5 * h, substep, depth + 1, e_mid)
+
+    def _build_step(self, seq, state_in, state_out, h: float, substep: int) -> None:
+        self._build_head(seq, state_in, h)
+        for _ in range(1, self.newton_iterations):
+            self._build_iteration(seq, state_in, h)
+        self._build_tail(seq, state_in, state_out, h, substep)
+
+    def _build_head(self, seq, state_in, h: float) -> None:
+        """The other forces, then the first Newton iteration (the linearized step at x0)."""
+        if self.others:
             self._call(seq, lambda: self._eval_others(state_in))
         self._call(seq, self.rz.zero_)
         self._call(seq, self.pq.zero_)
+        self._call(seq, self.dv.zero_)
         xs, vs = state_in.particle_x, state_in.particle_v
+        self._solve(seq, xs, vs, True, 1 if self.model.colliders_active else 0, state_in, h)
+        self._build_line_search(seq, state_in, h, xs, vs, True)
+
+    def _build_iteration(self, seq, state_in, h: float) -> None:
+        """A later Newton iteration: take the last update, solve at the new point."""
+        m = self.model
+        con = [self.con_n, self.con_g]
+        line_search = 1 if self.newton_iterations > 1 else 0
+        self._launch(seq, K.bw_guess, m.particle_count,
+                     [state_in.particle_x, state_in.particle_v, h, self.delta, *con, self.phi,
+                      line_search], [self.dv, self.xg, self.vg])
+        self._call(seq, self.rz.zero_)
+        self._call(seq, self.pq.zero_)
+        self._solve(seq, self.xg, self.vg, False, 2 if m.colliders_active else 0, state_in, h)
+        self._build_line_search(seq, state_in, h, self.xg, self.vg, False)
+
+    def _build_line_search(self, seq, state_in, h: float, xg, vg, first: bool) -> None:
+        if self.newton_iterations == 1:
+            return
+        m = self.model
+        self._call(seq, self.phi.zero_)
+        self._launch(seq, K.bw_line_search, self._n_pad,
+                     [m.particle_mass, m.particle_inv_mass, m.force_params,
+                      *self.springs.kernel_args(), m.particle_count, state_in.particle_f,
+                      1 if self.others else 0, state_in.particle_alive, h, xg, vg,
+                      self.dv, self.delta, self.con_n, self.con_g, 1 if first else 0],
+                     [self.phi], block_dim=K.REDUCE_BLOCK)
+
+    def _build_tail(self, seq, state_in, state_out, h: float, substep: int) -> None:
+        """Finish with the last update: x1, v1, the contacts' forces, the guard."""
+        m = self.model
+        first = self.newton_iterations == 1
+        xg, vg = (state_in.particle_x, state_in.particle_v) if first else (self.xg, self.vg)
         contacts = 1 if m.colliders_active else 0
         con = [self.con_n, self.con_g]
-        self._call(seq, self.dv.zero_)
-        line_search = 1 if self.newton_iterations > 1 else 0
-        for it in range(self.newton_iterations):
-            if it == 0:
-                xg, vg = xs, vs
-            else:
-                xg, vg = self.xg, self.vg
-                self._launch(seq, K.bw_guess, n,
-                             [xs, vs, h, self.delta, *con, self.phi, line_search],
-                             [self.dv, self.xg, self.vg])
-                self._call(seq, self.rz.zero_)
-                self._call(seq, self.pq.zero_)
-            mode = 0 if not contacts else (1 if it == 0 else 2)
-            self._solve(seq, xg, vg, it == 0, mode, state_in, h)
-            if line_search:
-                self._call(seq, self.phi.zero_)
-                self._launch(seq, K.bw_line_search, self._n_pad,
-                             [m.particle_mass, m.particle_inv_mass, m.force_params,
-                              *self.springs.kernel_args(), n, state_in.particle_f,
-                              1 if self.others else 0, state_in.particle_alive, h, xg, vg,
-                              self.dv, self.delta, *con, 1 if it == 0 else 0], [self.phi],
-                             block_dim=K.REDUCE_BLOCK)
         if contacts:
             self._matvec(seq, xg, vg, h, self.delta, 0, 0, self._pq_scratch)  # A delta
-        self._launch(seq, K.bw_finish, n,
+        self._launch(seq, K.bw_finish, m.particle_count,
                      [m.particle_inv_mass, m.particle_radius, m.collider_params,
-                      self.guard.params, xs, vs, self.dv, self.delta, self.phi, line_search,
-                      state_in.particle_alive, state_in.time, h, int(substep), contacts,
-                      self.b, self.q, *con],
+                      self.guard.params, state_in.particle_x, state_in.particle_v, self.dv,
+                      self.delta, self.phi, 0 if first else 1, state_in.particle_alive,
+                      state_in.time, h, int(substep), contacts, self.b, self.q, *con],
                      [state_out.particle_x, state_out.particle_v, state_out.time])
 
     def _matvec(self, seq, xg, vg, h, src, k, filtered, pq) -> None:
@@ -428,7 +568,8 @@ def _factory(name: str, cls, options: tuple[str, ...]):
 
 
 SPRINGS_OPTIONS = ("integrator", "auto_substeps", "safety", "serial_cpu")
-SPRINGS_IMPLICIT_OPTIONS = ("cg_iterations", "newton_iterations", "store_hessian", "integrator")
+SPRINGS_IMPLICIT_OPTIONS = ("cg_iterations", "newton_iterations", "store_hessian", "integrator",
+                            "adaptive", "max_halvings", "energy_rtol")
 register_solver("springs", _factory("springs", SolverSprings, SPRINGS_OPTIONS))
 register_solver("springs_implicit",
                 _factory("springs_implicit", SolverImplicitSprings, SPRINGS_IMPLICIT_OPTIONS))
