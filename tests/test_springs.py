@@ -427,6 +427,14 @@ def test_energy_check_is_only_for_passive_models():
     assert not sim.make_solver("springs_implicit", model(True)).adaptive
     assert not sim.make_solver("springs_implicit", model(False, wind=True)).adaptive
     assert sim.make_solver("springs_implicit", model(True), adaptive=True).adaptive
+    # the checked step reads back every step: no CUDA graph can hold it
+    m = model(False)
+    checked = sim.make_solver("springs_implicit", m)
+    assert not checked.graph_capturable
+    with pytest.raises(ValueError, match="adaptive=False"):
+        sim.Simulator(m, checked, fps=30, use_graph=True)
+    plain = sim.make_solver("springs_implicit", m, adaptive=False)
+    assert plain.graph_capturable and sim.Simulator(m, plain, fps=30, use_graph=True).use_graph
 
 
 def test_friction_holds_cloth_on_a_slope_box():

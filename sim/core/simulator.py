@@ -143,7 +143,15 @@ class Simulator:
         self.frame = 0
         self.steps_taken = 0  # solver steps executed by this object (resume tests count it)
         self.callbacks: list[Callable[[Simulator], None]] = []
-        self.use_graph = model.device.is_cuda if use_graph is None else bool(use_graph)
+        # a solver that reads back from the device inside a step (the energy-checked
+        # implicit step) cannot be captured: it says so with graph_capturable = False
+        capturable = bool(getattr(self.solver, "graph_capturable", True))
+        if use_graph and not capturable:
+            raise ValueError(f"use_graph: {type(self.solver).__name__} synchronizes inside "
+                             "its steps (energy-checked steps) and cannot be captured as a "
+                             "CUDA graph; pass adaptive=False to the solver to capture it")
+        self.use_graph = (model.device.is_cuda and capturable) if use_graph is None \
+            else bool(use_graph)
         self._graphs: dict[int, object] = {}
         self._diag = wp.zeros(9, dtype=wp.float64, device=model.device)
         self._forces_out: wp.array | None = None  # particle_forces() scratch, on first use

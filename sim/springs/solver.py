@@ -345,6 +345,11 @@ class SolverImplicitSprings(_SpringSolverBase):
         state_out.forces_valid = False
         _carry(state_in, state_out)
 
+    @property
+    def graph_capturable(self) -> bool:
+        """False with energy-checked steps: they read the energy back every step."""
+        return not self.adaptive
+
     def _step_once(self, state_in, state_out, h: float, substep: int) -> None:
         self._replay(self._key(state_in, state_out, h), substep,
                      lambda seq: self._build_step(seq, state_in, state_out, h, substep))
