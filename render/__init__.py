@@ -17,7 +17,7 @@ Examples:
 _EXPORTS = {
     "camera": ("camera_matrices", "look_at", "orthographic", "perspective", "viewport"),
     "frame": ("Camera", "Frame", "Light", "LightKind", "LineSetDrawable", "Material",
-              "MeshDrawable", "PointSetDrawable", "Reflection", "SceneGraphRef", "Shading"),
+              "MeshDrawable", "MeshMotion", "PointSetDrawable", "Reflection", "SceneGraphRef", "Shading"),
     "io": ("FrameWriter", "VideoEncoder", "read_image", "write_png"),
     "raster": ("Framebuffer", "Rasterizer"),
     "runner": ("RunOptions", "RunSummary", "run_shot"),
@@ -53,6 +53,7 @@ __all__ = [
     "LineSetDrawable",
     "Material",
     "MeshDrawable",
+    "MeshMotion",
     "PointSetDrawable",
     "Rasterizer",
     "Reflection",

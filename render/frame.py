@@ -81,9 +81,11 @@ class RenderSettings:
         motion_blur: Blur moving opaque particles that carry velocities: each is drawn as
             the capsule it sweeps while the shutter is open (a velocity-stretched
             impostor); blended and additive ones weight their alpha / light by the
-            fraction of the shutter they cover each pixel. Meshes are not blurred yet.
+            fraction of the shutter they cover each pixel. Meshes with motion
+            (:class:`MeshMotion`) are drawn at ``motion_samples`` sub-frame times over the
+            open shutter and averaged (:meth:`motion_times`).
         shutter: Open time of the shutter as a fraction of the frame interval.
-        motion_samples: Sub-frame samples of meshes with motion blur (not used yet).
+        motion_samples: Sub-frame samples of moving meshes with motion blur.
         oit: Weighted blended order-independent transparency for alpha-blended point sets
             (instead of sorting them back to front).
         fps: Frames per second of the shot (the shutter's time base).
@@ -106,6 +108,16 @@ class RenderSettings:
         """[s] Half the shutter's open time with motion blur on, else 0: a particle is drawn
         as its sweep from c - v half_shutter to c + v half_shutter."""
         return 0.5 * self.shutter / self.fps if self.motion_blur and self.fps > 0 else 0.0
+
+    def motion_times(self) -> list[float]:
+        """[s] The sub-frame times of moving meshes relative to the frame time: stratified
+        over the open shutter and centred on the frame, tau_k = ((k + 1/2) / S - 1/2) *
+        shutter / fps for k < S = ``motion_samples`` (one sample per equal slice of the
+        shutter, at its centre). Every renderer draws the same times; [0.0] without blur."""
+        if not self.motion_blur or self.fps <= 0 or self.shutter <= 0:
+            return [0.0]
+        s = max(int(self.motion_samples), 1)
+        return [((k + 0.5) / s - 0.5) * self.shutter / self.fps for k in range(s)]
 
 
 @dataclass
@@ -191,6 +203,40 @@ class Material:
 
 
 @dataclass
+class MeshMotion:
+    """How a mesh moves around the frame time, for motion blur (first order in time).
+
+    A renderer draws the mesh at a sub-frame time ``tau`` [s] (relative to the frame) as
+    follows, each in its own code:
+
+    * vertices: ``p(tau) = p + tau * velocities`` (model space, before ``world`` and the
+      instance matrix): deforming meshes (cloth) give the engine's per-vertex velocities;
+    * instances: with ``f = tau / dt``, every column ``c`` of the upper 3x3 block of the
+      instance matrix is interpolated linearly from the previous frame's, ``c + f (c -
+      c_prev)``, and rescaled to the linearly interpolated length ``|c| + f (|c| -
+      |c_prev|)`` (a normalised lerp per column: rotations keep their scale, a rotation
+      about one axis stays exactly orthogonal); the translation column is interpolated
+      linearly, ``t + f (t - t_prev)``. The bottom row is left as it is. ``f`` < 0 lies
+      between the two frames, ``f`` > 0 extrapolates past the current one (the shutter is
+      centred on the frame time).
+
+    Attributes:
+        velocities: [m/s] per-vertex ``wp.array(vec3)`` in model space, or None.
+        instances_prev: ``wp.array(mat44)`` of the instance matrices ``dt`` seconds before
+            the frame (same length as ``MeshDrawable.instances``), or None.
+        dt: [s] time between ``instances_prev`` and the frame's instances (> 0).
+    """
+
+    velocities: wp.array | None = None
+    instances_prev: wp.array | None = None
+    dt: float = 0.0
+
+    @property
+    def moving(self) -> bool:
+        return self.velocities is not None or (self.instances_prev is not None and self.dt > 0)
+
+
+@dataclass
 class MeshDrawable:
     """A triangle mesh.
 
@@ -209,6 +255,8 @@ class MeshDrawable:
         material: Material name.
         node: Name of the scene-graph node this mesh belongs to (USD hierarchy), or None.
         deforming: True when points change every frame (cloth); USD time-samples them.
+        motion: :class:`MeshMotion` (velocities, previous instance matrices) for motion
+            blur, or None: a static mesh, drawn once per frame.
     """
 
     name: str
@@ -223,6 +271,7 @@ class MeshDrawable:
     material: str = "default"
     node: str | None = None
     deforming: bool = False
+    motion: MeshMotion | None = None
 
 
 @dataclass

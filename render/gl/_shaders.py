@@ -336,9 +336,15 @@ in vec4 in_inst0;   // per-instance world matrix rows, as Warp's row-major mat44
 in vec4 in_inst1;
 in vec4 in_inst2;
 in vec4 in_inst3;
+in vec3 in_velocity;  // motion blur: per-vertex velocity [m/s] (model space)
+in vec4 in_prev0;     // motion blur: the previous frame's instance matrix rows (the
+in vec4 in_prev1;     // bottom row is not interpolated, so not fetched)
+in vec4 in_prev2;
 uniform mat4 model;
 uniform mat4 vp;
 uniform int shading;
+uniform float motion_tau;  // [s] sub-frame time of vertex motion (0: the frame's pose)
+uniform float motion_f;    // tau / dt of instance motion (0: the frame's instances)
 out vec3 g_position;
 out vec3 g_normal;
 out vec3 g_color;   // base color (Phong, flat) or lit color (Gouraud)
@@ -347,9 +353,29 @@ out vec2 g_uv;
 out vec3 g_mpos;    // model-space position and normal (two-part mapping)
 out vec3 g_mnrm;
 out vec3 g_wtan;    // world tangent (zero when the mesh has none)
+// A column of the instance's 3x3 block at f: lerped from the previous frame's, rescaled to
+// the lerped length (render.frame.MeshMotion).
+vec3 column_nlerp(vec3 c, vec3 c_prev, float f) {
+    vec3 q = c + f * (c - c_prev);
+    float lq = length(q);
+    if (lq == 0.0) return q;
+    float lc = length(c);
+    return q * ((lc + f * (lc - length(c_prev))) / lq);
+}
+mat4 posed_instance() {
+    mat4 m = transpose(mat4(in_inst0, in_inst1, in_inst2, in_inst3));  // column-major now
+    if (motion_f == 0.0) return m;
+    mat4 p = transpose(mat4(in_prev0, in_prev1, in_prev2, vec4(0.0, 0.0, 0.0, 1.0)));
+    for (int j = 0; j < 3; ++j)
+        m[j].xyz = column_nlerp(m[j].xyz, p[j].xyz, motion_f);
+    m[3].xyz = m[3].xyz + motion_f * (m[3].xyz - p[3].xyz);
+    return m;
+}
 void main() {
-    mat4 m = transpose(mat4(in_inst0, in_inst1, in_inst2, in_inst3)) * model;
-    vec4 wpos = m * vec4(in_position, 1.0);
+    mat4 m = posed_instance() * model;
+    vec3 position = in_position;
+    if (motion_tau != 0.0) position += motion_tau * in_velocity;
+    vec4 wpos = m * vec4(position, 1.0);
     vec3 p = wpos.xyz / wpos.w;
     vec3 n = normalize(transpose(inverse(mat3(m))) * in_normal);
     g_position = p;
@@ -359,7 +385,7 @@ void main() {
     if (shading == 1) g_color = shade(p, n, view_vector(p), in_color);
     else if (shading == 3) g_color = in_color + m_emission;
     g_uv = in_uv;
-    g_mpos = in_position;
+    g_mpos = position;
     g_mnrm = in_normal;
     g_wtan = mat3(m) * in_tangent;
     gl_Position = vp * wpos;

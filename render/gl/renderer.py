@@ -2,7 +2,8 @@
 
 Same pipeline and arithmetic as the software :class:`render.raster.Rasterizer`: render at
 ``samples`` x the output size into a linear RGBA32F target with a depth buffer (clear ->
-opaque meshes -> lines -> points -> blended meshes), then one resolve pass box-filters each
+opaque meshes, with motion blur the moving ones at sub-frame times, averaged (``_motion``)
+-> lines -> points -> blended meshes), then one resolve pass box-filters each
 samples x samples block and encodes sRGB with ``resolve_srgb``'s formula into an RGBA8UI
 target. Readback flips GL's bottom-up rows so row 0 is on top.
 """
@@ -21,6 +22,7 @@ from ..frame import Frame, Material, MeshDrawable, Reflection, RenderSettings, S
 from . import _shaders as S
 from . import _tonemap
 from ._context import GLUnavailable, create_context
+from ._motion import GLMotionBlur, moving_meshes
 from .interop import GeometryBuffer, interop_report
 
 # Material.blend factor names -> GL constants (GL enum values; moderngl exposes the same).
@@ -168,12 +170,19 @@ class _MeshSlot:
         self.inst_identity = False  # the instance buffer holds the one identity matrix
         self.uv = GeometryBuffer(ctx, wp.vec2, interop=interop)
         self.tan = GeometryBuffer(ctx, wp.vec3, interop=interop)
+        # motion blur (MeshMotion): per-vertex velocities and the previous instance matrices;
+        # written only for moving meshes (the shader reads them only when asked to)
+        self.vel = GeometryBuffer(ctx, wp.vec3, interop=interop)
+        self.inst_prev = GeometryBuffer(ctx, wp.mat44, interop=interop)
         self.key = None
         self.idx_src = None
         self.normals_cache = None
 
     def buffers(self):
         return (self.pos, self.nrm, self.col, self.idx, self.uv, self.tan)
+
+    def motion_buffers(self):
+        return (self.vel, self.inst_prev)
 
 
 def _is_over(blend: BlendState) -> bool:
@@ -242,6 +251,7 @@ class GLRenderer:
         self._shadows = None  # render/gl/_shadow.GLShadowMaps, made when a light casts
         self._oit = None  # render/gl/_oit.GLWeightedBlended, made when [render] oit is used
         self._wide_lines_prog = None  # lines wider than one pixel, compiled on first use
+        self._motion = None  # render/gl/_motion.GLMotionBlur, made when a mesh moves
         self._settings = RenderSettings()  # the last drawn frame's (resolve: tone mapping)
         self.texels_tex = self.meta_tex = self.border_tex = None
 
@@ -484,7 +494,8 @@ class GLRenderer:
             slot = self._mesh_slots[mesh.name] = _MeshSlot(self.ctx, self.interop)
         return slot
 
-    def _upload_mesh(self, mesh: MeshDrawable, material: Material) -> tuple[_MeshSlot, int, int]:
+    def _upload_mesh(self, mesh: MeshDrawable, material: Material, *,
+                     moving: bool = False) -> tuple[_MeshSlot, int, int]:
         slot = self._mesh_slot(mesh)
         nv = mesh.points.shape[0]
         ni = mesh.indices.shape[0]
@@ -523,7 +534,16 @@ class GLRenderer:
                 slot.inst.write_host(np.eye(4, dtype=np.float32))
                 slot.inst_identity = True
             ninst = 1
-        if slot.key != (nv, ni):
+        mo = mesh.motion if moving else None
+        if mo is not None and mo.velocities is not None:
+            slot.vel.upload(mo.velocities)
+        if mo is not None and mo.instances_prev is not None and mesh.instances is not None:
+            slot.inst_prev.upload(mo.instances_prev)
+        # the vertex array fetches every attribute: room for them whether written or not
+        slot.vel._reserve(nv)
+        slot.inst_prev._reserve(ninst)
+        key = (nv, ni)
+        if slot.key != key:
             slot.vao = self.ctx.vertex_array(self.mesh_prog, [
                 (slot.pos.buffer, "3f", "in_position"),
                 (slot.nrm.buffer, "3f", "in_normal"),
@@ -531,34 +551,59 @@ class GLRenderer:
                 (slot.uv.buffer, "2f", "in_uv"),
                 (slot.tan.buffer, "3f", "in_tangent"),
                 (slot.inst.buffer, "4f 4f 4f 4f/i", "in_inst0", "in_inst1", "in_inst2", "in_inst3"),
+                (slot.vel.buffer, "3f", "in_velocity"),
+                (slot.inst_prev.buffer, "4f 4f 4f 16x/i", "in_prev0", "in_prev1", "in_prev2"),
             ], index_buffer=slot.idx.buffer, index_element_size=4)
-            slot.key = (nv, ni)
+            slot.key = key
         return slot, ni, ninst
 
-    def draw_meshes(self, frame: Frame, view, proj, *, blended: bool) -> None:
+    def draw_meshes(self, frame: Frame, view, proj, *, blended: bool, moving=()) -> None:
         """Opaque meshes in list order, or the blended ones back to front: like the software
         blend stage, every blended triangle is ordered by its mean window depth, farthest
         first (a stable sort across meshes), and drawn in runs of consecutive triangles of
-        one mesh. Instanced blended meshes keep their triangle order (no base instance)."""
-        prog = self.mesh_prog
-        self._set_camera(prog, frame, view, proj)
-        self._set_lights(prog, frame.lights)
-        tex_fields = self._bind_textures(frame)
-        items = []
-        for mesh in frame.meshes:
-            mat = frame.material(mesh.material)
-            blend = gl_blend(mat)
-            if (blend is not None) != blended:
-                continue
-            slot, ni, ninst = self._upload_mesh(mesh, mat)
-            if ni:
-                items.append((mesh, mat, blend, slot, ni, ninst))
+        one mesh. Instanced blended meshes keep their triangle order (no base instance).
+        ``moving``: meshes left out (motion blur draws them, ``_draw_moving_meshes``)."""
+        items = self._mesh_items(frame, view, proj, blended=blended,
+                                 skip={id(m) for m in moving})
         if blended and items:
             runs = self._blend_order(items, (proj @ view).astype(np.float32))
         else:
             runs = [(k, None, 0, it[4]) for k, it in enumerate(items)]
+        self._render_meshes(items, runs)
+
+    def _mesh_items(self, frame: Frame, view, proj, *, blended: bool, skip=frozenset(),
+                    only=None) -> list:
+        """Set the mesh program's frame uniforms and upload the meshes to draw: (mesh,
+        material, blend, slot, indices, instances) of the opaque or the blended ones, less
+        ``skip`` (ids), or the meshes of ``only`` with their motion buffers."""
+        prog = self.mesh_prog
+        self._set_camera(prog, frame, view, proj)
+        self._set_lights(prog, frame.lights)
+        self._tex_fields = self._bind_textures(frame)
+        items = []
+        for mesh in frame.meshes if only is None else only:
+            mat = frame.material(mesh.material)
+            blend = gl_blend(mat)
+            if (blend is not None) != blended or id(mesh) in skip:
+                continue
+            slot, ni, ninst = self._upload_mesh(mesh, mat, moving=only is not None)
+            if ni:
+                items.append((mesh, mat, blend, slot, ni, ninst))
+        return items
+
+    def _render_meshes(self, items: list, runs: list, tau: float = 0.0) -> None:
+        """Draw runs (item, vertex array or None, first index, count) of ``items``, the moving
+        meshes posed at sub-frame time ``tau`` [s] (``MeshMotion``)."""
+        prog = self.mesh_prog
+        tex_fields = self._tex_fields
         for k, vao, first, count in runs:
             mesh, mat, blend, slot, ni, ninst = items[k]
+            mo = mesh.motion
+            vel = tau != 0.0 and mo is not None and mo.velocities is not None
+            inst = tau != 0.0 and mo is not None and mo.instances_prev is not None \
+                and mesh.instances is not None and mo.dt > 0
+            self._set(prog, "motion_tau", float(tau) if vel else 0.0)
+            self._set(prog, "motion_f", float(tau / mo.dt) if inst else 0.0)
             self._set_material(prog, mat)
             for name, value in tex_fields[mat.name].items():
                 self._set(prog, name, value)
@@ -843,7 +888,13 @@ class GLRenderer:
                 self._shadows = GLShadowMaps(self)
             self._shadows.update(frame)
         if frame.meshes:
-            self.draw_meshes(frame, view, proj, blended=False)
+            # motion blur: moving meshes drawn at sub-frame times over the static ones
+            moving = moving_meshes(frame)
+            self.draw_meshes(frame, view, proj, blended=False, moving=moving)
+            if moving:
+                if self._motion is None:
+                    self._motion = GLMotionBlur(self)
+                self._motion.run(frame, moving, view, proj)
         if frame.lines:
             self.draw_lines(frame, view, proj)
         if frame.points:
@@ -938,6 +989,9 @@ class GLRenderer:
             if self._ms is not None:
                 self._ms.release()
                 self._ms = None
+            if self._motion is not None:
+                self._motion.release()
+                self._motion = None
         if self._owns_ctx:
             self._finalizer()  # releases the context (once)
 
@@ -945,7 +999,7 @@ class GLRenderer:
 def _release_slot(slot) -> None:
     """Free the GL buffers and vertex arrays of one drawable's slot."""
     if isinstance(slot, _MeshSlot):
-        bufs, vao = (*slot.buffers(), slot.inst), getattr(slot, "vao", None)
+        bufs, vao = (*slot.buffers(), slot.inst, *slot.motion_buffers()), getattr(slot, "vao", None)
         if getattr(slot, "sorted_idx", None) is not None:
             bufs = (*bufs, slot.sorted_idx)
             if slot.sorted_vao is not None:

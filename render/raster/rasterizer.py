@@ -1,7 +1,8 @@
 """The software rasterizer: draws a :class:`render.Frame` into a :class:`Framebuffer`.
 
 Stage order per frame: clear -> opaque meshes (``triangles.TrianglePipeline``: transform,
-clip, cull, setup, bin, rasterize + z-buffer, shade) -> lines (``lines``) -> points
+clip, cull, setup, bin, rasterize + z-buffer, shade; with motion blur the moving ones at
+sub-frame times after the static ones, averaged: ``_motion``) -> lines (``lines``) -> points
 (``points``, depth-tested against the meshes) -> blended meshes (blend stage, back to
 front) -> translucent then additive point sets (``_blend``) -> resolve (SSAA box filter,
 sRGB). Everything stays on the frame's device; the host sees
@@ -16,6 +17,7 @@ import warp as wp
 from ..camera import camera_matrices
 from ..frame import Frame
 from ._blend import AdditivePoints, BlendedPoints, is_additive
+from ._motion import MotionBlurMeshes, moving_meshes, without
 from ._shading import make_lights, make_material
 from .framebuffer import Framebuffer
 from .points import draw_points
@@ -102,20 +104,29 @@ class Rasterizer:
         ortho = frame.camera.projection == "orthographic"
         hs = self.hidden_surface or getattr(frame, "hidden_surface", None) or "zbuffer"
         painter = HiddenSurface(hs) == HiddenSurface.PAINTER
-        if frame.settings.antialias == "msaa" and frame.meshes:
+        # motion blur: moving meshes drawn at sub-frame times after the static ones (_motion)
+        moving = moving_meshes(frame) if frame.meshes else []
+        still = without(frame, moving) if moving else frame
+        msaa = frame.settings.antialias == "msaa"
+        if msaa and frame.meshes:
             # opaque meshes multisampled (_aa.py); the blended ones binned as usual
             from ._aa import MultisampleMeshes, split_blended
 
             if getattr(self, "_msaa", None) is None:
                 self._msaa = MultisampleMeshes()
-            opaque, blended_meshes = split_blended(frame)
+            opaque, blended_meshes = split_blended(still)
             self._msaa.run(opaque, fb, view=view, proj=proj, lights=lights,
                            depth_func=self.depth_func, painter=painter)
             self.triangles.run(blended_meshes, fb, view=view, proj=proj, lights=lights,
                                depth_func=self.depth_func, painter=painter)
         else:
-            self.triangles.run(frame, fb, view=view, proj=proj, lights=lights,
+            self.triangles.run(still, fb, view=view, proj=proj, lights=lights,
                                depth_func=self.depth_func, painter=painter)
+        if moving:
+            if getattr(self, "_motion", None) is None:
+                self._motion = MotionBlurMeshes()
+            self._motion.run(frame, moving, fb, view=view, proj=proj, lights=lights,
+                             depth_func=self.depth_func, painter=painter, msaa=msaa)
         if frame.lines:
             from .lines import draw_lines
 
@@ -179,9 +190,9 @@ class Rasterizer:
         # frame that ran short is redrawn.
         for _ in range(4):
             short = self.triangles is not None and self.triangles.check_capacity(wait=True)
-            msaa = getattr(self, "_msaa", None)
-            if msaa is not None and msaa.check_capacity(wait=True):
-                short = True
+            for stage in (getattr(self, "_msaa", None), getattr(self, "_motion", None)):
+                if stage is not None and stage.check_capacity(wait=True):
+                    short = True
             blended = getattr(self, "_blended_points", None)
             if blended is not None and blended.check_capacity(wait=True):
                 short = True
