@@ -212,13 +212,15 @@ class MeshMotion:
     * vertices: ``p(tau) = p + tau * velocities`` (model space, before ``world`` and the
       instance matrix): deforming meshes (cloth) give the engine's per-vertex velocities;
     * instances: with ``f = tau / dt``, every column ``c`` of the upper 3x3 block of the
-      instance matrix is interpolated linearly from the previous frame's, ``c + f (c -
-      c_prev)``, and rescaled to the linearly interpolated length ``|c| + f (|c| -
-      |c_prev|)`` (a normalised lerp per column: rotations keep their scale, a rotation
-      about one axis stays exactly orthogonal); the translation column is interpolated
-      linearly, ``t + f (t - t_prev)``. The bottom row is left as it is. ``f`` < 0 lies
-      between the two frames, ``f`` > 0 extrapolates past the current one (the shutter is
-      centred on the frame time).
+      instance matrix turns from the previous frame's ``c_prev`` by spherical linear
+      interpolation of its direction (the angle between the two, linear in ``f``: f = -1
+      gives c_prev, f = 0 gives c) and takes the linearly interpolated length ``|c| + f
+      (|c| - |c_prev|)``; the translation column is interpolated linearly, ``t + f (t -
+      t_prev)``; the bottom row is left as it is. For a rotation about a fixed axis at a
+      constant rate (a wheel on its axle) the columns perpendicular to the axis turn
+      exactly and the one along it stays; for a general rotation the columns stay close to
+      orthogonal. ``f`` < 0 lies between the two frames, ``f`` > 0 extrapolates past the
+      current one (the shutter is centred on the frame time).
 
     Attributes:
         velocities: [m/s] per-vertex ``wp.array(vec3)`` in model space, or None.

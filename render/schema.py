@@ -380,10 +380,15 @@ class RenderSection(Section):
     motion_blur: bool = Field(False, description="opaque particles with velocities drawn as "
                                                  "the capsule they sweep while the shutter is "
                                                  "open, blended and additive ones spread "
-                                                 "over it (meshes: not yet blurred)")
+                                                 "over it; moving opaque meshes (cloth, "
+                                                 "animated scene-graph instances, birds) "
+                                                 "drawn at motion_samples sub-frame times "
+                                                 "and averaged")
     shutter: float = Field(0.5, gt=0, le=1, description="shutter open time / frame interval")
-    motion_samples: int = Field(4, ge=2, le=32, description="sub-frame samples of meshes "
-                                                            "(motion blur; not used yet)")
+    motion_samples: int = Field(4, ge=2, le=32, description="sub-frame times of moving meshes "
+                                                            "with motion blur (stratified over "
+                                                            "the open shutter, centred on the "
+                                                            "frame time)")
     oit: bool = Field(False, description="weighted blended order-independent transparency "
                                          "for alpha-blended particles (instead of sorting)")
 

@@ -18,7 +18,7 @@ from sim.procedural.schema import PathVisual
 from sim.procedural.terrain import Terrain
 
 from .. import primitives
-from ..frame import LightKind, LineSetDrawable, PointSetDrawable, SceneGraphRef
+from ..frame import LightKind, LineSetDrawable, MeshMotion, PointSetDrawable, SceneGraphRef
 from . import drawables_for
 
 # unit prototypes of the symbol table: the graph's scale gives them their size
@@ -58,7 +58,18 @@ def _(obj: BirdsVisual, model, state, ctx) -> list:
                                         device=model.device, material=obj.material or "default")
         mesh.instances = wp.zeros(obj.flock.count, dtype=wp.mat44, device=model.device)
         ctx.cache[key] = mesh
+        ctx.cache[key + ".prev"] = [wp.zeros_like(mesh.instances), None]
+    # motion blur: the matrices of the last frame drawn, when it was one interval ago
+    prev = ctx.cache[key + ".prev"]
+    blur = getattr(ctx.shot, "settings", None) is not None and ctx.shot.settings.motion_blur
+    if blur:
+        wp.copy(prev[0], mesh.instances)  # the last frame's, before this frame's update
     obj.matrices(model, state, mesh.instances)
+    t, dt = ctx.shot.simulator.time, 1.0 / ctx.shot.fps
+    mesh.motion = None
+    if blur and prev[1] is not None and abs(t - prev[1] - dt) <= 1e-6 * max(1.0, abs(t)):
+        mesh.motion = MeshMotion(instances_prev=prev[0], dt=dt)
+    prev[1] = t
     return [mesh]
 
 
@@ -171,9 +182,30 @@ def _world_snapshot(g: SceneGraph, ctx) -> WorldMatrices:
     return hit[1]
 
 
+def _instance_motion(g: SceneGraph, meshes: list, ctx) -> None:
+    """Motion blur: the instance matrices one frame interval before the frame, evaluated
+    by the graph itself (its channels are functions of time), on the prototypes that move;
+    none without motion blur (the two extra graph updates are skipped)."""
+    settings = getattr(ctx.shot, "settings", None)
+    if settings is None or not settings.motion_blur or not (g.channels or g.drivers):
+        for m in meshes:
+            m.motion = None
+        return
+    key = f"procedural.prev.{id(g)}"
+    prev = ctx.cache.get(key)
+    if prev is None:
+        prev = ([wp.zeros_like(a) for a in g.instance_world], g.moving_prototypes())
+        ctx.cache[key] = prev
+    dt = 1.0 / ctx.shot.fps
+    g.instance_world_at(g.time - dt, prev[0])
+    for m, buf, moves in zip(meshes, prev[0], prev[1], strict=True):
+        m.motion = MeshMotion(instances_prev=buf, dt=dt) if moves else None
+
+
 @drawables_for.register
 def _(obj: SceneGraph, model, state, ctx) -> list:
     meshes = _prototype_meshes(obj, model.device, ctx)
+    _instance_motion(obj, meshes, ctx)
     ref = SceneGraphRef(
         names=list(obj.names),
         parents=obj.parent_np,

@@ -10,7 +10,7 @@ import warp as wp
 from sim.springs.normals import VertexNormals
 from sim.springs.visuals import SpringLines, SpringMesh
 
-from ..frame import LineSetDrawable, MeshDrawable, PointSetDrawable
+from ..frame import LineSetDrawable, MeshDrawable, MeshMotion, PointSetDrawable
 from . import drawables_for
 
 
@@ -39,7 +39,9 @@ def _(obj: SpringMesh, model, state, ctx) -> list:
     return [MeshDrawable(name=obj.name, points=points, indices=c["indices"],
                          normals=c["normals"], uvs=c["uvs"],
                          colors=state.particle_color[obj.start:obj.start + obj.count],
-                         material=obj.material or "default", deforming=True)]
+                         material=obj.material or "default", deforming=True,
+                         motion=MeshMotion(velocities=state.particle_v[obj.start:obj.start
+                                                                       + obj.count]))]
 
 
 @drawables_for.register

@@ -353,21 +353,27 @@ out vec2 g_uv;
 out vec3 g_mpos;    // model-space position and normal (two-part mapping)
 out vec3 g_mnrm;
 out vec3 g_wtan;    // world tangent (zero when the mesh has none)
-// A column of the instance's 3x3 block at f: lerped from the previous frame's, rescaled to
-// the lerped length (render.frame.MeshMotion).
-vec3 column_nlerp(vec3 c, vec3 c_prev, float f) {
-    vec3 q = c + f * (c - c_prev);
-    float lq = length(q);
-    if (lq == 0.0) return q;
+// A column of the instance's 3x3 block at f (render.frame.MeshMotion): its direction by
+// spherical linear interpolation from the previous frame's (f = -1) through the frame's
+// (f = 0), the angle linear in f; its length linear in f.
+vec3 column_slerp(vec3 c, vec3 c_prev, float f) {
     float lc = length(c);
-    return q * ((lc + f * (lc - length(c_prev))) / lq);
+    float lp = length(c_prev);
+    float len = lc + f * (lc - lp);
+    if (lc == 0.0 || lp == 0.0) return c + f * (c - c_prev);
+    vec3 a = c / lc;
+    vec3 b = c_prev / lp;
+    float omega = acos(clamp(dot(a, b), -1.0, 1.0));
+    vec3 d = a + f * (a - b);
+    if (omega > 1.0e-4) d = (sin((1.0 + f) * omega) * a - sin(f * omega) * b) / sin(omega);
+    return normalize(d) * len;
 }
 mat4 posed_instance() {
     mat4 m = transpose(mat4(in_inst0, in_inst1, in_inst2, in_inst3));  // column-major now
     if (motion_f == 0.0) return m;
     mat4 p = transpose(mat4(in_prev0, in_prev1, in_prev2, vec4(0.0, 0.0, 0.0, 1.0)));
     for (int j = 0; j < 3; ++j)
-        m[j].xyz = column_nlerp(m[j].xyz, p[j].xyz, motion_f);
+        m[j].xyz = column_slerp(m[j].xyz, p[j].xyz, motion_f);
     m[3].xyz = m[3].xyz + motion_f * (m[3].xyz - p[3].xyz);
     return m;
 }

@@ -42,14 +42,21 @@ def pose_vertices(
 
 
 @wp.func
-def column_nlerp(c: wp.vec3, c_prev: wp.vec3, f: float):
-    """c + f (c - c_prev), rescaled to the lerped length |c| + f (|c| - |c_prev|)."""
-    q = c + f * (c - c_prev)
-    lq = wp.length(q)
-    if lq == 0.0:
-        return q
+def column_slerp(c: wp.vec3, c_prev: wp.vec3, f: float):
+    """The column at f (``MeshMotion``): its direction by spherical linear interpolation
+    from c_prev (f = -1) through c (f = 0), the angle linear in f; its length linear."""
     lc = wp.length(c)
-    return q * ((lc + f * (lc - wp.length(c_prev))) / lq)
+    lp = wp.length(c_prev)
+    length = lc + f * (lc - lp)
+    if lc == 0.0 or lp == 0.0:
+        return c + f * (c - c_prev)
+    a = c / lc
+    b = c_prev / lp
+    omega = wp.acos(wp.clamp(wp.dot(a, b), -1.0, 1.0))
+    d = a + f * (a - b)
+    if omega > 1.0e-4:
+        d = (wp.sin((1.0 + f) * omega) * a - wp.sin(f * omega) * b) / wp.sin(omega)
+    return wp.normalize(d) * length
 
 
 @wp.kernel
@@ -61,14 +68,14 @@ def pose_instances(
     # Out:
     instances_out: wp.array[wp.mat44],
 ):
-    """The instance matrix at f = tau / dt: columns of the 3x3 block by normalised lerp,
-    the translation by linear interpolation (``MeshMotion``)."""
+    """The instance matrix at f = tau / dt: columns of the 3x3 block by slerp, the
+    translation by linear interpolation (``MeshMotion``)."""
     i = wp.tid()
     m = instances[i]
     p = instances_prev[i]
     out = m
     for j in range(3):
-        c = column_nlerp(wp.vec3(m[0, j], m[1, j], m[2, j]), wp.vec3(p[0, j], p[1, j], p[2, j]),
+        c = column_slerp(wp.vec3(m[0, j], m[1, j], m[2, j]), wp.vec3(p[0, j], p[1, j], p[2, j]),
                          f)
         out[0, j] = c[0]
         out[1, j] = c[1]

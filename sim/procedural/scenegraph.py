@@ -345,6 +345,31 @@ class SceneGraph:
         on the CPU ``wp.array.numpy()`` is a view the next :meth:`update` overwrites."""
         return self.world_wp.numpy().reshape(-1, 4, 4).copy()
 
+    def instance_world_at(self, t: float, out: list[wp.array]) -> None:
+        """The per-prototype instance matrices at time ``t`` [s] into ``out`` (one array per
+        prototype, as :attr:`instance_world`), e.g. the previous frame's for motion blur.
+        The graph is posed at ``t`` and updated, the blocks copied (device to device), then
+        posed and updated again at its own time: its arrays end as they were."""
+        now = self.time
+        self.pose(t)
+        self.update()
+        for src, dst in zip(self.instance_world, out, strict=True):
+            if src.shape[0]:
+                wp.copy(dst, src)
+        self.pose(now)
+        self.update()
+
+    def moving_prototypes(self) -> np.ndarray:
+        """Per prototype: whether any of its instances moves (an animated node or one with
+        an animated ancestor)."""
+        moves = np.zeros(self.node_count, bool) if self.animated is None else \
+            np.asarray(self.animated, bool).copy()
+        for i in np.argsort(np.asarray(self.depth, np.int64), kind="stable"):
+            p = self.parent[i]
+            if p >= 0 and moves[p]:
+                moves[i] = True
+        return np.array([bool(moves[ix].any()) for ix in self.instances], bool)
+
     def instance_matrices(self, prototype: str | int) -> wp.array:
         k = prototype if isinstance(prototype, int) else self.prototype_index(prototype)
         return self.instance_world[k]
