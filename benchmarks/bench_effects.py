@@ -14,6 +14,10 @@ effect's cost; 0.5 = twice the frame time):
   their shutter sweeps (capsules) vs spheres; ``motion blur additive sparks`` /
   ``blended particles``: the same as additive / sorted "over" particles (alpha 0.5),
   spread over the sweep.
+* ``motion blur meshes <k> sub-frames``: the lit scene with the ball deforming (per-vertex
+  velocities) and the box and ring turning and sliding (previous instance matrices), drawn
+  at k sub-frame times and averaged, vs drawn once; ``motion blur on, static meshes``: the
+  lit scene with motion blur on and nothing moving (should cost nothing).
 * ``wide lines 3 px``: the lit scene wound in a 2000-segment coloured helix, 3 px wide
   antialiased vs 1 px.
 * ``anisotropy 16:1``: a receding checker floor filling the lower half of the frame, vs
@@ -139,6 +143,34 @@ def moving_frame(device, n, blur, blend=None):
     return f
 
 
+def moving_meshes_frame(device, blur, samples=4):
+    """The effects scene with its three objects moving: the ball's vertices (a spin about
+    its vertical axis plus a slide, per-vertex velocities), the box and the ring as
+    instances turning and sliding since the previous frame; motion blur (shutter 0.5 at 30
+    fps, ``samples`` sub-frames) on or off. The ground stays static (drawn once)."""
+    import warp as wp
+
+    from render.frame import MeshMotion
+
+    f = effects_frame(device, motion_blur=blur, motion_samples=samples)
+    dev = wp.get_device(device)
+    for m in f.meshes:
+        if m.name == "ball":
+            p = m.points.numpy()
+            vel = np.cross(np.float32([0.0, 6.0, 0.0]), p) + np.float32([3.0, 0.0, 0.0])
+            m.motion = MeshMotion(velocities=wp.array(vel.astype(np.float32), dtype=wp.vec3,
+                                                      device=dev))
+        elif m.name != "ground":
+            c, s = np.cos(0.3), np.sin(0.3)
+            turn = np.array([[c, 0, s, -0.1], [0, 1, 0, 0], [-s, 0, c, 0], [0, 0, 0, 1]],
+                            np.float32)
+            m.instances = wp.array(np.eye(4, dtype=np.float32)[None], dtype=wp.mat44,
+                                   device=dev)
+            m.motion = MeshMotion(instances_prev=wp.array(turn[None], dtype=wp.mat44,
+                                                          device=dev), dt=1.0 / 30.0)
+    return f
+
+
 def lines_frame(device, width):
     """The effects scene with 2000 coloured line segments (a helix wound around it)
     ``width`` pixels wide."""
@@ -236,6 +268,12 @@ def bench_effects(b: Bench) -> None:
             _pair(b, f"motion blur {what} ({rname})", make,
                   moving_frame(b.device, n, True, blend=blend),
                   moving_frame(b.device, n, False, blend=blend), n=n, resolution=f"{w}x{h}")
+        for k in (4, 8):
+            _pair(b, f"motion blur meshes {k} sub-frames ({rname})", make,
+                  moving_meshes_frame(b.device, True, k), moving_meshes_frame(b.device, False),
+                  n=k, resolution=f"{w}x{h}")
+        _pair(b, f"motion blur on, static meshes ({rname})", make,
+              effects_frame(b.device, motion_blur=True), off, resolution=f"{w}x{h}")
         _pair(b, f"wide lines 3 px ({rname})", make, lines_frame(b.device, 3.0),
               lines_frame(b.device, 1.0), n=2000, resolution=f"{w}x{h}", without="1 px lines")
         _pair(b, f"anisotropy 16:1 ({rname})", make, floor_frame(b.device, 16.0),
