@@ -170,7 +170,8 @@ void main() {
 }
 """
 
-POINTS_FS = HEADER + """
+POINTS_FS = HEADER + """#extension GL_ARB_sample_shading : enable
+
 #extension GL_ARB_conservative_depth : enable
 #ifdef GL_ARB_conservative_depth
 layout(depth_greater) out float gl_FragDepth;
@@ -192,7 +193,8 @@ uniform int unlit;        // unlit particles: color + emission
 uniform int premultiplied;  // blended: the fragment leaves as (alpha rgb, alpha)
 uniform int src_factor;   // additive Fs: 0 zero, 1 one, 2 alpha, 3 const color, 4 const alpha
 uniform vec4 blend_const;
-uniform int coverage;     // additive under antialias = "msaa": x the 4x pattern's coverage
+uniform int coverage;     // antialias = "msaa": additive x the 4x pattern's coverage;
+                          // opaque: gl_SampleMask of the samples the sphere covers
 layout(location = 0) out vec4 f_color;
 layout(location = 1) out vec4 f_reveal;  // mode 3 only: -log(1 - a), summed
 // GL / Vulkan's standard 4x sample positions from the pixel's top-left corner (y down)
@@ -264,6 +266,9 @@ bool in_front(vec3 p) {  // the software sphere_sample_in_front (the depth test 
 }
 
 void main() {
+#ifdef GL_ARB_sample_shading
+    gl_SampleMask[0] = -1;  // every sample unless the opaque coverage below says otherwise
+#endif                      // (a mask written on some paths only is undefined on the rest)
     float px = gl_FragCoord.x;
     float py = size.y - gl_FragCoord.y;  // GL windows are bottom-up
     vec3 o, d;
@@ -287,6 +292,23 @@ void main() {
         }
         if (cover <= 0.0) discard;
     }
+#ifdef GL_ARB_sample_shading
+    if (mode == 0 && coverage != 0) {  // the software splat_points' per-sample coverage
+        if (t >= 0.0 && !in_front(o + d * t)) t = -1.0;
+        int mask = 0;
+        for (int s = 0; s < 4; ++s) {
+            vec3 os, ds;
+            pixel_ray(floor(px) + MSAA4[s].x, floor(py) + MSAA4[s].y, os, ds);
+            float ts = ray_capsule(os, ds, v_a, v_b, v_radius);
+            if (ts >= 0.0 && in_front(os + ds * ts)) {
+                if (t < 0.0) { o = os; d = ds; t = ts; }
+                mask |= 1 << s;
+            }
+        }
+        if (mask == 0) discard;
+        gl_SampleMask[0] = mask;
+    }
+#endif
     if (t < 0.0) discard;
     vec3 p = o + d * t;
     vec4 clip = vp * vec4(p, 1.0);

@@ -432,6 +432,8 @@ class GLRenderer:
             if kind == "opaque":
                 self.ctx.disable(_BLEND)  # impostors are opaque, as in software
                 self.fbo.depth_mask = True
+                # antialias = "msaa": the impostor covers the samples its sphere does
+                self._set(prog, "coverage", 1 if frame.settings.antialias == "msaa" else 0)
             else:
                 self.ctx.enable(_BLEND)
                 if kind == "additive":

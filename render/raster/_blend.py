@@ -27,6 +27,7 @@ from ._shading import BlendEquation, BlendFactor, Lights, SurfaceMaterial, shade
 from .points import (
     capsule_normal,
     impostor_bbox,
+    msaa_sample,
     pixel_ray,
     ray_capsule,
     streak,
@@ -190,19 +191,6 @@ def blend_sort_keys(
 
 # -- additive particles ----------------------------------------------------------------------
 FIXED_SCALE = wp.constant(16777216.0)  # 2^24 per unit of linear color, int64 accumulators
-
-
-@wp.func
-def msaa_sample(s: int):
-    """Sample ``s`` of GL / Vulkan's standard 4x pattern, from the pixel's top-left corner
-    [px] (y down; ``_pipeline.sample_point``'s PATTERN_ROTATED)."""
-    if s == 0:
-        return wp.vec2(0.375, 0.875)
-    if s == 1:
-        return wp.vec2(0.875, 0.625)
-    if s == 2:
-        return wp.vec2(0.125, 0.375)
-    return wp.vec2(0.625, 0.125)
 
 
 @wp.func

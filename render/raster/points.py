@@ -134,6 +134,19 @@ def impostor_bbox(clip: wp.vec4, r: float, radius_scale: float, ortho: int, widt
 
 
 @wp.func
+def msaa_sample(s: int):
+    """Sample ``s`` of GL / Vulkan's standard 4x pattern, from the pixel's top-left corner
+    [px] (y down; ``_pipeline.sample_point``'s PATTERN_ROTATED)."""
+    if s == 0:
+        return wp.vec2(0.375, 0.875)
+    if s == 1:
+        return wp.vec2(0.875, 0.625)
+    if s == 2:
+        return wp.vec2(0.125, 0.375)
+    return wp.vec2(0.625, 0.125)
+
+
+@wp.func
 def window_depth(p: wp.vec3, vp: wp.mat44):
     clip = vp * wp.vec4(p[0], p[1], p[2], 1.0)
     return 0.5 * clip[2] / clip[3] + 0.5
@@ -237,6 +250,170 @@ def shade_points(
     depth[y, x] = window_depth(p, vp)
 
 
+@wp.kernel
+def splat_points_msaa(
+    # Points:
+    positions: wp.array[wp.vec3],
+    radii: wp.array[float],
+    alive: wp.array[wp.int32],
+    use_alive: int,
+    start: int,
+    # Camera:
+    vp: wp.mat44,
+    inv_vp: wp.mat44,
+    radius_scale: float,
+    ortho: int,
+    width: int,
+    height: int,
+    max_radius_px: float,
+    # Motion blur:
+    velocities: wp.array[wp.vec3],
+    use_vel: int,
+    half_shutter: float,
+    # Buffers:
+    depth: wp.array2d[float],
+    sample_key: wp.array2d[wp.int64],  # (height, 4 width): the 4x pattern's samples
+):
+    """``splat_points`` at the four samples of GL's 4x pattern of every pixel (antialias =
+    "msaa"): a key per sample, depth-tested against the pixel's depth."""
+    i = wp.tid()
+    pid = start + i
+    if use_alive != 0:
+        if alive[pid] == 0:
+            return
+    c = positions[pid]
+    r = radii[pid]
+    ca, cb = streak(c, velocities, pid, use_vel, half_shutter)
+    clip = vp * wp.vec4(ca[0], ca[1], ca[2], 1.0)
+    clip_b = vp * wp.vec4(cb[0], cb[1], cb[2], 1.0)
+    if clip[3] <= 0.0 or clip_b[3] <= 0.0:
+        return
+    b = impostor_bbox(clip, r, radius_scale, ortho, width, height, max_radius_px)
+    if use_vel != 0:
+        b2 = impostor_bbox(clip_b, r, radius_scale, ortho, width, height, max_radius_px)
+        b = wp.vec4i(wp.min(b[0], b2[0]), wp.min(b[1], b2[1]), wp.max(b[2], b2[2]),
+                     wp.max(b[3], b2[3]))
+    for y in range(b[1], b[3] + 1):
+        for x in range(b[0], b[2] + 1):
+            for s in range(4):
+                q = msaa_sample(s)
+                o, d = pixel_ray(float(x) + q[0], float(y) + q[1], float(width),
+                                 float(height), inv_vp)
+                t = ray_capsule(o, d, ca, cb, r)
+                if t >= 0.0:
+                    z = window_depth(o + d * t, vp)
+                    if z >= 0.0 and z < depth[y, x]:
+                        k = (wp.int64(z * DEPTH_KEY_SCALE) << wp.int64(32)) | wp.int64(pid)
+                        wp.atomic_min(sample_key, y, 4 * x + s, k)
+
+
+@wp.func
+def shade_point_at(pid: int, x: int, y: int, s: int, positions: wp.array[wp.vec3],
+                   radii: wp.array[float], colors: wp.array[wp.vec3], inv_vp: wp.mat44,
+                   vp: wp.mat44, eye: wp.vec3, ortho: int, view_dir: wp.vec3, lights: Lights,
+                   material: SurfaceMaterial, width: int, height: int,
+                   velocities: wp.array[wp.vec3], use_vel: int, half_shutter: float):
+    """(colour, depth, whether the centre was hit) of particle ``pid`` in pixel (x, y),
+    shaded once per pixel as GL's MSAA does: at the pixel centre's hit, else at sample
+    ``s`` (covered)."""
+    c = positions[pid]
+    r = radii[pid]
+    ca, cb = streak(c, velocities, pid, use_vel, half_shutter)
+    o, d = pixel_ray(float(x) + 0.5, float(y) + 0.5, float(width), float(height), inv_vp)
+    t = ray_capsule(o, d, ca, cb, r)
+    hit_centre = t >= 0.0
+    if not hit_centre:
+        q = msaa_sample(s)
+        o, d = pixel_ray(float(x) + q[0], float(y) + q[1], float(width), float(height), inv_vp)
+        t = ray_capsule(o, d, ca, cb, r)
+        if t < 0.0:
+            t = wp.dot(c - o, d)  # grazing hit lost to rounding: the closest approach
+    p = o + d * t
+    n = capsule_normal(p, ca, cb)
+    v = wp.normalize(eye - p)
+    if ortho != 0:
+        v = -view_dir
+    rgb = shade(lights, p, n, v, colors[pid], material)
+    if material.shading == 3:
+        rgb = colors[pid] + material.emission
+    return rgb, window_depth(p, vp), hit_centre
+
+
+@wp.kernel
+def shade_points_msaa(
+    positions: wp.array[wp.vec3],
+    radii: wp.array[float],
+    colors: wp.array[wp.vec3],
+    inv_vp: wp.mat44,
+    vp: wp.mat44,
+    eye: wp.vec3,
+    ortho: int,
+    view_dir: wp.vec3,
+    lights: Lights,
+    material: SurfaceMaterial,
+    width: int,
+    height: int,
+    velocities: wp.array[wp.vec3],
+    use_vel: int,
+    half_shutter: float,
+    sample_key: wp.array2d[wp.int64],
+    color: wp.array2d[wp.vec4],
+    depth: wp.array2d[float],
+):
+    """Per pixel, the mean over its 4 samples of the winning particle's colour (each
+    particle shaded once per pixel) or what was there; the depth of the nearest particle
+    whose sphere the pixel centre meets, for the later single-sample passes."""
+    y, x = wp.tid()
+    old = color[y, x]
+    acc = wp.vec3(0.0)
+    p0 = int(-1)  # noqa: UP018 (a typed, mutable Warp local)
+    p1 = int(-1)  # noqa: UP018 (a typed, mutable Warp local)
+    c0 = wp.vec3(0.0)
+    c1 = wp.vec3(0.0)
+    drawn = int(0)  # noqa: UP018 (a typed, mutable Warp local)
+    zc = float(2.0)
+    for s in range(4):
+        k = sample_key[y, 4 * x + s]
+        if k == KEY_CLEAR:
+            acc = acc + wp.vec3(old[0], old[1], old[2])
+            continue
+        drawn = 1
+        pid = int(k & wp.int64(0xFFFFFFFF))
+        if pid == p0:
+            acc = acc + c0
+            continue
+        if pid == p1:
+            acc = acc + c1
+            continue
+        rgb, z, centre = shade_point_at(pid, x, y, s, positions, radii, colors, inv_vp, vp,
+                                        eye, ortho, view_dir, lights, material, width, height,
+                                        velocities, use_vel, half_shutter)
+        if centre and z < zc:
+            zc = z
+        acc = acc + rgb
+        if p0 < 0:
+            p0 = pid
+            c0 = rgb
+        else:
+            p1 = pid
+            c1 = rgb
+    if drawn == 0:
+        return
+    color[y, x] = wp.vec4(acc[0] * 0.25, acc[1] * 0.25, acc[2] * 0.25, old[3])
+    if zc < depth[y, x]:
+        depth[y, x] = zc
+
+
+def _sample_keys(fb: Framebuffer) -> wp.array:
+    """The (height, 4 width) per-sample key buffer of ``fb`` (made once)."""
+    keys = getattr(fb, "_point_sample_keys", None)
+    if keys is None:
+        keys = wp.zeros((fb.sample_height, 4 * fb.sample_width), dtype=wp.int64,
+                        device=fb.device)
+        fb._point_sample_keys = keys
+    return keys
+
+
 def draw_points(
     fb: Framebuffer,
     positions: wp.array,
@@ -254,11 +431,15 @@ def draw_points(
     material: SurfaceMaterial,
     velocities: wp.array | None = None,
     half_shutter: float = 0.0,
+    coverage: bool = False,
 ) -> None:
     """Splat, then shade, ``count`` particles from ``start`` into ``fb`` (depth-tested).
 
     With ``velocities`` and ``half_shutter`` > 0 [s] (motion blur) each particle is the
-    capsule it sweeps over the shutter, c -+ v half_shutter: a velocity-stretched impostor."""
+    capsule it sweeps over the shutter, c -+ v half_shutter: a velocity-stretched impostor.
+    ``coverage`` (antialias = "msaa"): splatted at the four samples of GL's 4x pattern of
+    each pixel, each pixel the mean of its samples' particles (shaded once per pixel and
+    particle) and of what is behind the uncovered ones, as GL's multisampled impostors."""
     if count <= 0:
         return
     use_vel = 1 if velocities is not None and half_shutter > 0.0 else 0
@@ -267,10 +448,24 @@ def draw_points(
     vp = (proj @ view).astype(np.float32)
     inv_vp = np.linalg.inv(proj @ view).astype(np.float32)
     dev = fb.device
-    fb.key.fill_(KEY_CLEAR)
     use_alive = 0 if alive is None else 1
     alive_arr = alive if alive is not None else fb.scratch("unused_i32", 1, wp.int32)
     scale = float(proj[1, 1] * 0.5 * h)
+    view_dir = -np.asarray(view[2, :3], np.float32)
+    if coverage:
+        keys = _sample_keys(fb)
+        keys.fill_(KEY_CLEAR)
+        wp.launch(splat_points_msaa, dim=count, inputs=[
+            positions, radii, alive_arr, use_alive, int(start), wp.mat44(vp), wp.mat44(inv_vp),
+            scale, 1 if ortho else 0, w, h, float(max(w, h)), vel, use_vel,
+            float(half_shutter)], outputs=[fb.depth, keys], device=dev)
+        wp.launch(shade_points_msaa, dim=(h, w), inputs=[
+            positions, radii, colors, wp.mat44(inv_vp), wp.mat44(vp),
+            wp.vec3(*np.asarray(eye, np.float32)), 1 if ortho else 0, wp.vec3(*view_dir),
+            lights, material, w, h, vel, use_vel, float(half_shutter), keys],
+            outputs=[fb.color, fb.depth], device=dev)
+        return
+    fb.key.fill_(KEY_CLEAR)
     wp.launch(
         splat_points, dim=count,
         inputs=[positions, radii, alive_arr, use_alive, int(start), wp.mat44(vp), wp.mat44(inv_vp),

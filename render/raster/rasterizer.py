@@ -145,7 +145,8 @@ class Rasterizer:
             draw_points(fb, pts.positions, pts.radii, pts.colors, pts.alive, start=pts.start,
                         count=pts.size, view=view, proj=proj, eye=frame.camera.eye, ortho=ortho,
                         lights=lights, material=mat, velocities=pts.velocities,
-                        half_shutter=frame.settings.half_shutter)
+                        half_shutter=frame.settings.half_shutter,
+                        coverage=frame.settings.antialias == "msaa")
         self.triangles.blend(fb)
         if blended:
             if getattr(self, "_blended_points", None) is None:
