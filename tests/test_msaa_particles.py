@@ -13,8 +13,16 @@ import pytest
 import warp as wp
 
 from render.camera import camera_matrices
-from render.frame import Camera, Frame, Light, LightKind, Material, PointSetDrawable, \
-    RenderSettings, Shading
+from render.frame import (
+    Camera,
+    Frame,
+    Light,
+    LightKind,
+    Material,
+    PointSetDrawable,
+    RenderSettings,
+    Shading,
+)
 from render.gl import GLRenderer, create_context
 from render.raster import Rasterizer
 
