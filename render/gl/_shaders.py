@@ -170,7 +170,8 @@ void main() {
 }
 """
 
-POINTS_FS = HEADER + """
+POINTS_FS = HEADER + """#extension GL_ARB_sample_shading : enable
+
 #extension GL_ARB_conservative_depth : enable
 #ifdef GL_ARB_conservative_depth
 layout(depth_greater) out float gl_FragDepth;
@@ -192,7 +193,8 @@ uniform int unlit;        // unlit particles: color + emission
 uniform int premultiplied;  // blended: the fragment leaves as (alpha rgb, alpha)
 uniform int src_factor;   // additive Fs: 0 zero, 1 one, 2 alpha, 3 const color, 4 const alpha
 uniform vec4 blend_const;
-uniform int coverage;     // additive under antialias = "msaa": x the 4x pattern's coverage
+uniform int coverage;     // antialias = "msaa": additive x the 4x pattern's coverage;
+                          // opaque: gl_SampleMask of the samples the sphere covers
 layout(location = 0) out vec4 f_color;
 layout(location = 1) out vec4 f_reveal;  // mode 3 only: -log(1 - a), summed
 // GL / Vulkan's standard 4x sample positions from the pixel's top-left corner (y down)
@@ -264,6 +266,9 @@ bool in_front(vec3 p) {  // the software sphere_sample_in_front (the depth test 
 }
 
 void main() {
+#ifdef GL_ARB_sample_shading
+    gl_SampleMask[0] = -1;  // every sample unless the opaque coverage below says otherwise
+#endif                      // (a mask written on some paths only is undefined on the rest)
     float px = gl_FragCoord.x;
     float py = size.y - gl_FragCoord.y;  // GL windows are bottom-up
     vec3 o, d;
@@ -287,6 +292,23 @@ void main() {
         }
         if (cover <= 0.0) discard;
     }
+#ifdef GL_ARB_sample_shading
+    if (mode == 0 && coverage != 0) {  // the software splat_points' per-sample coverage
+        if (t >= 0.0 && !in_front(o + d * t)) t = -1.0;
+        int mask = 0;
+        for (int s = 0; s < 4; ++s) {
+            vec3 os, ds;
+            pixel_ray(floor(px) + MSAA4[s].x, floor(py) + MSAA4[s].y, os, ds);
+            float ts = ray_capsule(os, ds, v_a, v_b, v_radius);
+            if (ts >= 0.0 && in_front(os + ds * ts)) {
+                if (t < 0.0) { o = os; d = ds; t = ts; }
+                mask |= 1 << s;
+            }
+        }
+        if (mask == 0) discard;
+        gl_SampleMask[0] = mask;
+    }
+#endif
     if (t < 0.0) discard;
     vec3 p = o + d * t;
     vec4 clip = vp * vec4(p, 1.0);
@@ -336,9 +358,15 @@ in vec4 in_inst0;   // per-instance world matrix rows, as Warp's row-major mat44
 in vec4 in_inst1;
 in vec4 in_inst2;
 in vec4 in_inst3;
+in vec3 in_velocity;  // motion blur: per-vertex velocity [m/s] (model space)
+in vec4 in_prev0;     // motion blur: the previous frame's instance matrix rows (the
+in vec4 in_prev1;     // bottom row is not interpolated, so not fetched)
+in vec4 in_prev2;
 uniform mat4 model;
 uniform mat4 vp;
 uniform int shading;
+uniform float motion_tau;  // [s] sub-frame time of vertex motion (0: the frame's pose)
+uniform float motion_f;    // tau / dt of instance motion (0: the frame's instances)
 out vec3 g_position;
 out vec3 g_normal;
 out vec3 g_color;   // base color (Phong, flat) or lit color (Gouraud)
@@ -347,9 +375,35 @@ out vec2 g_uv;
 out vec3 g_mpos;    // model-space position and normal (two-part mapping)
 out vec3 g_mnrm;
 out vec3 g_wtan;    // world tangent (zero when the mesh has none)
+// A column of the instance's 3x3 block at f (render.frame.MeshMotion): its direction by
+// spherical linear interpolation from the previous frame's (f = -1) through the frame's
+// (f = 0), the angle linear in f; its length linear in f.
+vec3 column_slerp(vec3 c, vec3 c_prev, float f) {
+    float lc = length(c);
+    float lp = length(c_prev);
+    float len = lc + f * (lc - lp);
+    if (lc == 0.0 || lp == 0.0) return c + f * (c - c_prev);
+    vec3 a = c / lc;
+    vec3 b = c_prev / lp;
+    float omega = acos(clamp(dot(a, b), -1.0, 1.0));
+    vec3 d = a + f * (a - b);
+    if (omega > 1.0e-4) d = (sin((1.0 + f) * omega) * a - sin(f * omega) * b) / sin(omega);
+    return normalize(d) * len;
+}
+mat4 posed_instance() {
+    mat4 m = transpose(mat4(in_inst0, in_inst1, in_inst2, in_inst3));  // column-major now
+    if (motion_f == 0.0) return m;
+    mat4 p = transpose(mat4(in_prev0, in_prev1, in_prev2, vec4(0.0, 0.0, 0.0, 1.0)));
+    for (int j = 0; j < 3; ++j)
+        m[j].xyz = column_slerp(m[j].xyz, p[j].xyz, motion_f);
+    m[3].xyz = m[3].xyz + motion_f * (m[3].xyz - p[3].xyz);
+    return m;
+}
 void main() {
-    mat4 m = transpose(mat4(in_inst0, in_inst1, in_inst2, in_inst3)) * model;
-    vec4 wpos = m * vec4(in_position, 1.0);
+    mat4 m = posed_instance() * model;
+    vec3 position = in_position;
+    if (motion_tau != 0.0) position += motion_tau * in_velocity;
+    vec4 wpos = m * vec4(position, 1.0);
     vec3 p = wpos.xyz / wpos.w;
     vec3 n = normalize(transpose(inverse(mat3(m))) * in_normal);
     g_position = p;
@@ -359,7 +413,7 @@ void main() {
     if (shading == 1) g_color = shade(p, n, view_vector(p), in_color);
     else if (shading == 3) g_color = in_color + m_emission;
     g_uv = in_uv;
-    g_mpos = in_position;
+    g_mpos = position;
     g_mnrm = in_normal;
     g_wtan = mat3(m) * in_tangent;
     gl_Position = vp * wpos;
