@@ -135,6 +135,21 @@ def scatter_springs(
     wp.atomic_sub(forces, j, f)
 
 
+@wp.func
+def spring_half_energy(i: int, base: wp.array[wp.int32], count: wp.array[wp.int32],
+                       stride: int, codes: wp.array[wp.int32], rest: wp.array[float],
+                       group_kc: wp.array[wp.vec2], x: wp.array[wp.vec3]):
+    """Particle i's share of its springs' elastic energy: half of k (l - L)^2 / 2 each (every
+    spring is seen from both ends)."""
+    e_sum = float(0.0)
+    for k_ in range(count[i]):
+        e = base[i] + k_ * stride
+        code = codes[e]
+        dl = wp.length(x[code >> GROUP_BITS] - x[i]) - rest[e]
+        e_sum += 0.25 * group_kc[code & GROUP_MASK][0] * dl * dl
+    return e_sum
+
+
 @wp.kernel
 def spring_energy(
     # Model:
@@ -150,13 +165,8 @@ def spring_energy(
     energy: wp.array[wp.float64],
 ):
     i = wp.tid()
-    e_sum = float(0.0)
-    for k_ in range(count[i]):
-        e = base[i] + k_ * stride
-        code = codes[e]
-        dl = wp.length(x[code >> GROUP_BITS] - x[i]) - rest[e]
-        e_sum += 0.25 * group_kc[code & GROUP_MASK][0] * dl * dl  # each spring seen twice
-    wp.atomic_add(energy, 0, wp.float64(e_sum))
+    wp.atomic_add(energy, 0, wp.float64(spring_half_energy(i, base, count, stride, codes, rest,
+                                                           group_kc, x)))
 
 
 @wp.kernel
@@ -186,13 +196,8 @@ def state_energy(
         return
     m = mass[i]
     vi = v[i]
-    xi = x[i]
-    e_sum = 0.5 * m * wp.dot(vi, vi) - m * wp.dot(gravity, xi)
-    for k_ in range(count[i]):
-        e = base[i] + k_ * stride
-        code = codes[e]
-        dl = wp.length(x[code >> GROUP_BITS] - xi) - rest[e]
-        e_sum += 0.25 * group_kc[code & GROUP_MASK][0] * dl * dl
+    e_sum = 0.5 * m * wp.dot(vi, vi) - m * wp.dot(gravity, x[i])
+    e_sum += spring_half_energy(i, base, count, stride, codes, rest, group_kc, x)
     wp.atomic_add(energy, slot, wp.float64(e_sum))
 
 

@@ -22,6 +22,24 @@ from . import _kernels as K
 from .springs import Springs, find_springs
 
 
+def _scratch_like(model, like, scratch=None):
+    """A state of the model's size for intermediate steps (``scratch``, or new), sharing
+    ``like``'s per-particle data that steps do not write (alive, age, colour, extras)."""
+    s = scratch
+    if s is None:
+        s = State()
+        d = model.device
+        n = model.particle_count
+        s.particle_x = wp.zeros(n, dtype=wp.vec3, device=d)
+        s.particle_v = wp.zeros(n, dtype=wp.vec3, device=d)
+        s.particle_f = wp.zeros(n, dtype=wp.vec3, device=d)
+        s.time = wp.zeros(1, dtype=wp.float64, device=d)
+    s.particle_alive, s.particle_age, s.particle_color = (
+        like.particle_alive, like.particle_age, like.particle_color)
+    s.extra = like.extra
+    return s
+
+
 def _empty_springs(model) -> Springs:
     s = Springs()
     s.finalize(model)
@@ -175,20 +193,8 @@ class SolverSprings(_SpringSolverBase):
         _carry(state_in, state_out)
 
     def _scratch_state(self, like):
-        if self._scratch is None:
-            s = State()
-            d = self.model.device
-            n = self.model.particle_count
-            s.particle_x = wp.zeros(n, dtype=wp.vec3, device=d)
-            s.particle_v = wp.zeros(n, dtype=wp.vec3, device=d)
-            s.particle_f = wp.zeros(n, dtype=wp.vec3, device=d)
-            s.time = wp.zeros(1, dtype=wp.float64, device=d)
-            self._scratch = s
-        s = self._scratch
-        s.particle_alive, s.particle_age, s.particle_color = (
-            like.particle_alive, like.particle_age, like.particle_color)
-        s.extra = like.extra
-        return s
+        self._scratch = _scratch_like(self.model, like, self._scratch)
+        return self._scratch
 
     def _step(self, state_in, state_out, dt: float, substep: int) -> None:
         self._replay(self._key(state_in, state_out, dt), int(substep),
@@ -414,19 +420,9 @@ class SolverImplicitSprings(_SpringSolverBase):
 
     def _mid_state(self, depth: int, like):
         while len(self._mids) <= depth:
-            s = State()
-            d = self.model.device
-            n = self.model.particle_count
-            s.particle_x = wp.zeros(n, dtype=wp.vec3, device=d)
-            s.particle_v = wp.zeros(n, dtype=wp.vec3, device=d)
-            s.particle_f = wp.zeros(n, dtype=wp.vec3, device=d)
-            s.time = wp.zeros(1, dtype=wp.float64, device=d)
-            self._mids.append(s)
-        s = self._mids[depth]
-        s.particle_alive, s.particle_age, s.particle_color = (
-            like.particle_alive, like.particle_age, like.particle_color)
-        s.extra = like.extra
-        return s
+            self._mids.append(None)
+        self._mids[depth] = _scratch_like(self.model, like, self._mids[depth])
+        return self._mids[depth]
 
     def _adaptive_step(self, src, dst, h: float, substep: int, depth: int, e_src):
         """One step of ``h``, accepted when the total energy did not rise (a passive model
