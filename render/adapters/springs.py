@@ -54,7 +54,7 @@ def _(obj: SpringLines, model, state, ctx) -> list:
         ctx.cache[key] = idx
     end = obj.start + obj.count
     out: list = [LineSetDrawable(name=obj.name, points=state.particle_x[obj.start:end],
-                                 indices=idx, color=obj.color, width=2.0)]
+                                 indices=idx, color=obj.color, width=obj.width)]
     if obj.draw_particles:
         out.append(PointSetDrawable(
             name=f"{obj.name}_particles", positions=state.particle_x, radii=model.particle_radius,

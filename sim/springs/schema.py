@@ -122,6 +122,8 @@ class RopeSection(_Body):
                            description="particle indices to pin (0 = start, -1 = end)")
     radius: float = Field(0.02, gt=0)
     line_color: Color = (0.9, 0.85, 0.7)
+    line_width: float = Field(2.0, ge=1.0, le=64.0, description=(
+        "drawn line width [px]; wider than 1 px: antialiased capsules"))
     color: Color = (0.8, 0.7, 0.5)
     shape: Literal["line", "polyline", "catenary"] = Field(
         "line", description="initial shape: the line start -> end, the polyline through "
@@ -313,6 +315,7 @@ def _build_rope(items: list[RopeSection], ctx: BuildContext) -> None:
                         name=_unique_name(names, i, r.name), material=r.material,
                         points=points, rest_length=rest)
         body.visual.color = r.line_color
+        body.visual.width = r.line_width
         _animate(body, r, key, ctx)
         _register(body, ctx)
 

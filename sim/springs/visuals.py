@@ -43,6 +43,7 @@ class SpringLines:
         material: Material name of the particles drawn with the lines, or None.
         color: Line RGB.
         draw_particles: Also draw the particles as spheres (chain links / beads).
+        width: Drawn line width [px]; wider than 1 px is drawn as antialiased capsules.
     """
 
     name: str
@@ -52,4 +53,5 @@ class SpringLines:
     material: str | None = None
     color: tuple[float, float, float] = (0.9, 0.9, 0.9)
     draw_particles: bool = True
+    width: float = 2.0
     extra: dict = field(default_factory=dict)
