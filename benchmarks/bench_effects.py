@@ -322,3 +322,29 @@ def bench_shipped_antialiasing(b: Bench) -> None:
             for r in (r_on, r_off):
                 if hasattr(r, "release"):
                     r.release()
+
+
+@benchmark("effects")
+def bench_shipped_gallery_effects(b: Bench) -> None:
+    """Render time of shadows_gallery with its motion blur (pinwheel sub-frames, pellet
+    capsules) and OIT (haze cloud) vs the same frame with both off (oit off: sorted)."""
+    import render
+
+    shots = {}
+    for label, ov in (("on", []), ("off", ["render.motion_blur=false", "render.oit=false"])):
+        shot = render.load("shadows_gallery", overrides=ov, device=b.device)
+        for _ in range(2):  # frame 2: the README image's frame
+            shot.simulator.step_frame()
+        shots[label] = shot
+    rs = shots["on"].render_settings
+    w, h = (96, 54) if b.smoke else rs.resolution
+    for rname, make in _renderers(b, w, h).items():
+        r = make(rs.samples)
+        t_on = b.time(lambda r=r: r.render(shots["on"].frame()))
+        t_off = b.time(lambda r=r: r.render(shots["off"].frame()))
+        b.add("shipped shadows_gallery motion blur + oit" + ("" if rname == "software"
+                                                             else f" ({rname})"),
+              n=f"{w}x{h}", timing=t_on, work=1.0, unit="frames/s",
+              baseline="same frame, motion_blur and oit off", baseline_timing=t_off)
+        if hasattr(r, "release"):
+            r.release()
