@@ -31,6 +31,7 @@ from .points import (
     pixel_ray,
     ray_capsule,
     streak,
+    streak_bbox,
 )
 
 F_ZERO = wp.constant(int(BlendFactor.ZERO))
@@ -275,10 +276,6 @@ def splat_points_additive(
     c = positions[pid]
     r = radii[pid]
     ca, cb = streak(c, velocities, pid, use_vel, half_shutter)
-    clip = vp * wp.vec4(ca[0], ca[1], ca[2], 1.0)
-    clip_b = vp * wp.vec4(cb[0], cb[1], cb[2], 1.0)
-    if clip[3] <= 0.0 or clip_b[3] <= 0.0:
-        return
     a = material.alpha
     if use_opacity != 0:
         a = a * opacity[pid]
@@ -291,11 +288,7 @@ def splat_points_additive(
         fs = wp.vec4(material.blend_color[3])
     elif material.src_factor == F_ZERO:
         return
-    b = impostor_bbox(clip, r, radius_scale, ortho, width, height, max_radius_px)
-    if use_vel != 0:  # the union of both ends' footprints
-        b2 = impostor_bbox(clip_b, r, radius_scale, ortho, width, height, max_radius_px)
-        b = wp.vec4i(wp.min(b[0], b2[0]), wp.min(b[1], b2[1]), wp.max(b[2], b2[2]),
-                     wp.max(b[3], b2[3]))
+    b = streak_bbox(ca, cb, r, vp, radius_scale, ortho, width, height, max_radius_px, use_vel)
     for y in range(b[1], b[3] + 1):
         for x in range(b[0], b[2] + 1):
             o, d = pixel_ray(float(x) + 0.5, float(y) + 0.5, float(width), float(height),

@@ -134,6 +134,23 @@ def impostor_bbox(clip: wp.vec4, r: float, radius_scale: float, ortho: int, widt
 
 
 @wp.func
+def streak_bbox(ca: wp.vec3, cb: wp.vec3, r: float, vp: wp.mat44, radius_scale: float,
+                ortho: int, width: int, height: int, max_radius_px: float, use_vel: int):
+    """Pixel bounds of a sweep's footprint: the union of both ends' impostor boxes (one box
+    without motion blur). An end behind the eye (w <= 0) gives an empty box."""
+    clip = vp * wp.vec4(ca[0], ca[1], ca[2], 1.0)
+    clip_b = vp * wp.vec4(cb[0], cb[1], cb[2], 1.0)
+    if clip[3] <= 0.0 or clip_b[3] <= 0.0:
+        return wp.vec4i(0, 0, -1, -1)
+    b = impostor_bbox(clip, r, radius_scale, ortho, width, height, max_radius_px)
+    if use_vel != 0:
+        b2 = impostor_bbox(clip_b, r, radius_scale, ortho, width, height, max_radius_px)
+        b = wp.vec4i(wp.min(b[0], b2[0]), wp.min(b[1], b2[1]), wp.max(b[2], b2[2]),
+                     wp.max(b[3], b2[3]))
+    return b
+
+
+@wp.func
 def msaa_sample(s: int):
     """Sample ``s`` of GL / Vulkan's standard 4x pattern, from the pixel's top-left corner
     [px] (y down; ``_pipeline.sample_point``'s PATTERN_ROTATED)."""
@@ -184,16 +201,7 @@ def splat_points(
     c = positions[pid]
     r = radii[pid]
     ca, cb = streak(c, velocities, pid, use_vel, half_shutter)
-    clip = vp * wp.vec4(ca[0], ca[1], ca[2], 1.0)
-    clip_b = vp * wp.vec4(cb[0], cb[1], cb[2], 1.0)
-    w = clip[3]
-    if w <= 0.0 or clip_b[3] <= 0.0:
-        return
-    b = impostor_bbox(clip, r, radius_scale, ortho, width, height, max_radius_px)
-    if use_vel != 0:  # the union of both ends' footprints
-        b2 = impostor_bbox(clip_b, r, radius_scale, ortho, width, height, max_radius_px)
-        b = wp.vec4i(wp.min(b[0], b2[0]), wp.min(b[1], b2[1]), wp.max(b[2], b2[2]),
-                     wp.max(b[3], b2[3]))
+    b = streak_bbox(ca, cb, r, vp, radius_scale, ortho, width, height, max_radius_px, use_vel)
     for y in range(b[1], b[3] + 1):
         for x in range(b[0], b[2] + 1):
             o, d = pixel_ray(float(x) + 0.5, float(y) + 0.5, float(width), float(height), inv_vp)
@@ -284,15 +292,7 @@ def splat_points_msaa(
     c = positions[pid]
     r = radii[pid]
     ca, cb = streak(c, velocities, pid, use_vel, half_shutter)
-    clip = vp * wp.vec4(ca[0], ca[1], ca[2], 1.0)
-    clip_b = vp * wp.vec4(cb[0], cb[1], cb[2], 1.0)
-    if clip[3] <= 0.0 or clip_b[3] <= 0.0:
-        return
-    b = impostor_bbox(clip, r, radius_scale, ortho, width, height, max_radius_px)
-    if use_vel != 0:
-        b2 = impostor_bbox(clip_b, r, radius_scale, ortho, width, height, max_radius_px)
-        b = wp.vec4i(wp.min(b[0], b2[0]), wp.min(b[1], b2[1]), wp.max(b[2], b2[2]),
-                     wp.max(b[3], b2[3]))
+    b = streak_bbox(ca, cb, r, vp, radius_scale, ortho, width, height, max_radius_px, use_vel)
     for y in range(b[1], b[3] + 1):
         for x in range(b[0], b[2] + 1):
             for s in range(4):
