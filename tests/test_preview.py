@@ -240,3 +240,38 @@ def test_screenshot_is_atomic(tmp_path):
     import imageio.v3 as iio
 
     assert iio.imread(path).shape[:2] == (48, 64)
+
+
+# Shipped scenes too slow on the CPU at full size for a test get smaller overrides.
+GRAPH_CHECK_OVERRIDES = {"galaxy_collision": ["plummer[0].count=256", "plummer[1].count=256"]}
+
+
+@pytest.mark.parametrize("name", sorted(render.scene.shipped_scenes()))
+def test_cpu_graph_replay_gives_the_bits_of_plain_launches(name):
+    """The preview replays each frame's substeps as a Warp CPU graph; the frames must be
+    the very bits of plain launches (what ``kinema run`` does), for every shipped scene,
+    across the capture frame and replays of both buffer parities."""
+    from render.preview import LiveSource
+
+    over = GRAPH_CHECK_OVERRIDES.get(name, [])
+    plain = render.load(name, overrides=over, device="cpu")
+    live = LiveSource(render.load(name, overrides=over, device="cpu"))
+    assert not plain.simulator.use_graph
+    for _ in range(4):
+        plain.simulator.step_frame()
+        live.step()
+    if live.shot.simulator.model.particle_count:
+        assert live.shot.simulator._graphs  # the frames did run as CPU graphs
+    a, b = plain.frame(), live.frame()
+    assert a.index == b.index == 4
+    pairs = [(pa.positions, pb.positions) for pa, pb in zip(a.points, b.points, strict=True)]
+    pairs += [(pa.colors, pb.colors) for pa, pb in zip(a.points, b.points, strict=True)]
+    for ma, mb in zip(a.meshes, b.meshes, strict=True):
+        pairs.append((ma.points, mb.points))
+        if ma.instances is not None:
+            pairs.append((ma.instances, mb.instances))
+    pairs += [(la.points, lb.points) for la, lb in zip(a.lines, b.lines, strict=True)]
+    sa, sb = plain.simulator.state, live.shot.simulator.state
+    pairs += [(sa.particle_x, sb.particle_x), (sa.particle_v, sb.particle_v)]
+    for x, y in pairs:
+        assert np.array_equal(x.numpy(), y.numpy()), name

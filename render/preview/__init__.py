@@ -30,7 +30,7 @@ from __future__ import annotations
 
 from ._display import HINT, NoDisplayError, display_problem, require_display
 from ._history import History, Snapshot, capture, linear_to_srgb8
-from ._sources import LiveSource
+from ._sources import LiveSource, replay_frames_on_cpu
 from ._usd import USD_SUFFIXES, UsdPlaybackError, UsdSource, is_usd_path
 from ._window import (
                       DEFAULT_HISTORY_MB,
@@ -46,6 +46,6 @@ from ._window import (
 
 __all__ = ["Preview", "PreviewStats", "preview", "open_source", "KEYS", "POINT_STYLES",
            "DEFAULT_HISTORY_MB", "DEFAULT_MAX_TRIANGLES", "History", "Snapshot", "capture",
-           "LiveSource", "UsdSource", "UsdPlaybackError", "USD_SUFFIXES", "is_usd_path",
+           "LiveSource", "replay_frames_on_cpu", "UsdSource", "UsdPlaybackError", "USD_SUFFIXES", "is_usd_path",
            "NoDisplayError", "display_problem", "require_display", "HINT",
            "linear_to_srgb8", "resident_memory_bytes"]

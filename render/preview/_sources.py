@@ -10,16 +10,50 @@ has shown in its history for scrubbing back).
 from __future__ import annotations
 
 
+def replay_frames_on_cpu(simulator) -> bool:
+    """Have a CPU :class:`sim.Simulator` replay each frame's substeps as a Warp CPU graph.
+
+    ``Simulator`` captures a frame's substeps as a graph on CUDA only; Warp (>= 1.13) also
+    records CPU launches into a graph that ``wp.capture_launch`` replays in C++, so the
+    Python cost of each launch (~25 us here, ~184 launches per ``demo`` frame) is paid once.
+    The same kernels run on the same buffers in the same order: the positions are the same
+    bits as ``kinema run`` (``tests/test_preview.py`` checks every shipped scene). Every
+    engine step is graph-capturable by design (it is one CUDA graph on GPU).
+
+    Returns True when the simulator now replays graphs (False: not a CPU Simulator, or
+    already on).
+    """
+    import warp as wp
+
+    import sim
+
+    if type(simulator) is not sim.Simulator or simulator.use_graph:
+        return False
+    if simulator.model.device.is_cuda or not hasattr(wp, "capture_launch"):
+        return False
+    simulator.use_graph = True
+    return True
+
+
 class LiveSource:
     """A :class:`render.scene.Shot` (or any object with ``frame()`` and
-    ``simulator.step_frame()``) simulated as it plays."""
+    ``simulator.step_frame()``) simulated as it plays.
+
+    Args:
+        shot: The shot.
+        cpu_graph: On the CPU, replay each frame's substeps as a Warp graph
+            (:func:`replay_frames_on_cpu`: same results, less launch overhead).
+    """
 
     seekable = False
     first = 0
     last = None
 
-    def __init__(self, shot):
+    def __init__(self, shot, *, cpu_graph: bool = True):
         self.shot = shot
+        self.cpu_graph = bool(cpu_graph)
+        if self.cpu_graph:
+            replay_frames_on_cpu(getattr(shot, "simulator", None))
 
     @property
     def name(self) -> str:
@@ -66,10 +100,12 @@ class LiveSource:
         if not isinstance(old, Shot):
             raise RuntimeError(f"cannot reset {type(old).__name__}: not a loaded scene")
         self.shot = Shot(old.path, old.scene, device=old.model.device, frames=old.frames)
+        if self.cpu_graph:
+            replay_frames_on_cpu(self.shot.simulator)
 
 
-def as_source(obj):
+def as_source(obj, *, cpu_graph: bool = True):
     """``obj`` itself when it is a source, else a :class:`LiveSource` around a Shot."""
     if hasattr(obj, "seekable") and hasattr(obj, "step"):
         return obj
-    return LiveSource(obj)
+    return LiveSource(obj, cpu_graph=cpu_graph)

@@ -75,7 +75,9 @@ class PreviewStats:
         draws: Redraws of the window.
         wall_time: [s] from the first to the last draw.
         draw_times: [s] per draw: applying the frame to VTK plus VTK's render.
-        sim_frames: Frames the simulation produced; sim_time: [s] it spent on them.
+        sim_frames: Frames the simulation produced; sim_time: [s] it spent on them;
+            sim_cpu: [s] CPU time of the thread that produced them (the simulation's
+            floor: 1000 / ``sim_cpu_ms`` frames/s on a core of its own).
         cpu_time: [s] CPU time of the whole process (all threads: llvmpipe's, the
             simulation's) over the session; unlike wall time it does not grow when other
             processes share the cores.
@@ -90,6 +92,7 @@ class PreviewStats:
     draw_times: list[float] = field(default_factory=list)
     sim_frames: int = 0
     sim_time: float = 0.0
+    sim_cpu: float = 0.0
     cpu_time: float = 0.0
 
     @property
@@ -115,11 +118,17 @@ class PreviewStats:
     def sim_fps(self) -> float:
         return self.sim_frames / self.sim_time if self.sim_time > 0 else 0.0
 
+    @property
+    def sim_cpu_ms(self) -> float:
+        """[ms] CPU time per simulated frame (stepping, Frame assembly, host snapshot)."""
+        return 1e3 * self.sim_cpu / self.sim_frames if self.sim_frames else 0.0
+
     def summary(self) -> str:
         return (f"{self.frames} frames shown, {self.draws} draws in {self.wall_time:.2f} s: "
                 f"{self.fps:.1f} frames/s drawn (median draw {self.draw_ms:.1f} ms, "
                 f"{self.cpu_ms:.1f} ms CPU per draw); {self.frames_fps:.1f} new frames/s; "
-                f"simulation {self.sim_fps:.1f} frames/s")
+                f"simulation {self.sim_fps:.1f} frames/s ({self.sim_cpu_ms:.1f} ms CPU per "
+                f"frame)")
 
 
 class _Clock:
@@ -227,6 +236,9 @@ class Preview:
         multi_samples: MSAA samples (0: off; on llvmpipe 4 samples cost ~4x the time).
         realtime: Play at the scene's fps in wall time (False: each frame as soon as it is
             simulated, as benchmarks do).
+        cpu_graph: Simulate a live scene on the CPU by replaying each frame's substeps as
+            a Warp CPU graph (:func:`render.preview.replay_frames_on_cpu`: the same bits,
+            less Python per kernel launch; False: plain launches, as ``kinema run``).
 
     Examples:
         >>> import render
@@ -241,7 +253,7 @@ class Preview:
                  show_keys: bool = True, show_readout: bool = True, slider: bool | None = None,
                  out_dir: Path | None = None, history_mb: float = DEFAULT_HISTORY_MB,
                  max_triangles: int | None = DEFAULT_MAX_TRIANGLES, max_fps: float = 60.0,
-                 multi_samples: int = 0, realtime: bool = True):
+                 multi_samples: int = 0, realtime: bool = True, cpu_graph: bool = True):
         if off_screen and not os.environ.get("DISPLAY"):
             # VTK's wheels try X first and warn; headless, go straight to EGL
             os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
@@ -251,7 +263,7 @@ class Preview:
         if history_mb < 0:
             raise ValueError(f"history_mb must be >= 0, got {history_mb}")
         self.pv = pv
-        self.source = as_source(source)
+        self.source = as_source(source, cpu_graph=cpu_graph)
         self.point_style = point_style
         self.out_dir = Path(out_dir) if out_dir is not None else Path("out") / self.source.name
         if window_size is None:
@@ -473,7 +485,9 @@ class Preview:
             self.latest = max(self.latest, snap.index)
             self.stats.sim_frames += 1
             self.stats.sim_time += time.perf_counter() - t0
-            self._sim_cpu += time.thread_time() - c0  # Warp's CPU kernels run in this thread
+            cpu = time.thread_time() - c0  # Warp's CPU kernels run in this thread
+            self.stats.sim_cpu += cpu
+            self._sim_cpu += cpu
         return snap
 
     def _snapshot(self, index: int) -> Snapshot | None:
@@ -543,7 +557,8 @@ class Preview:
                  f"CPU {self.clock.cpu_ms():.1f} ms)")
         if self.stats.sim_time > 0:
             what = "read" if self.source.seekable else "sim"
-            text += f"   {what} {self.stats.sim_fps:.1f} frames/s"
+            text += (f"   {what} {self.stats.sim_fps:.1f} frames/s "
+                     f"({self.stats.sim_cpu_ms:.0f} ms CPU)")
         span = self.history.span()
         if span is not None:
             mb = 2 ** 20
