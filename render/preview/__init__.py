@@ -46,6 +46,7 @@ from ._window import (
 
 __all__ = ["Preview", "PreviewStats", "preview", "open_source", "KEYS", "POINT_STYLES",
            "DEFAULT_HISTORY_MB", "DEFAULT_MAX_TRIANGLES", "History", "Snapshot", "capture",
-           "LiveSource", "replay_frames_on_cpu", "UsdSource", "UsdPlaybackError", "USD_SUFFIXES", "is_usd_path",
+           "LiveSource", "replay_frames_on_cpu", "UsdSource", "UsdPlaybackError",
+           "USD_SUFFIXES", "is_usd_path",
            "NoDisplayError", "display_problem", "require_display", "HINT",
            "linear_to_srgb8", "resident_memory_bytes"]
