@@ -5,7 +5,11 @@ plays back at the live run's positions, and the CLI's bad-input paths exit 2."""
 
 from __future__ import annotations
 
+import os
 import re
+import shutil
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -410,3 +414,32 @@ def test_bad_preview_options_exit_2(tmp_path, capsys, opt):
     assert main(["preview", "demo", "--off-screen", "--out", str(tmp_path), *opt]) == 2
     assert opt[0] in capsys.readouterr().err
     assert not any(tmp_path.iterdir())  # nothing written
+
+
+@pytest.mark.skipif(shutil.which("xvfb-run") is None,
+                    reason="needs xvfb-run (apt-get install xvfb xauth) for a real window")
+def test_real_window_under_xvfb_draws_only_changed_views():
+    """``kinema preview`` in a real X window (Xvfb, GLX on llvmpipe) plays the frames asked
+    for and renders the window only when the view changed: once per new frame or readout
+    change (pyvista's own timer event used to render after every tick, 60 times a second).
+    """
+    code = "import sys; from render.cli import main; sys.exit(main(sys.argv[1:]))"
+    # (off-screen previews earlier in this process set VTK_DEFAULT_OPENGL_WINDOW to EGL)
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("DISPLAY", "WAYLAND_DISPLAY", "VTK_DEFAULT_OPENGL_WINDOW")}
+    frames = 24
+    proc = subprocess.run(
+        ["xvfb-run", "-a", "-s", "-screen 0 640x480x24", sys.executable, "-c", code,
+         "preview", "forest", "--frames", str(frames), "--resolution", "160x90",
+         "--device", "cpu"], capture_output=True, text=True, timeout=300, env=env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    m = re.search(r"(\d+) frames shown, (\d+) draws \((\d+) renders of the window\) in "
+                  r"([\d.]+) s", proc.stdout)
+    assert m, proc.stdout[-2000:]
+    shown, draws, renders, seconds = int(m[1]), int(m[2]), int(m[3]), float(m[4])
+    assert shown == frames
+    # ticks come at max_fps (60/s): a render per tick would be ~60 * seconds. The preview
+    # draws a new frame or a changed readout (<= 4/s) only, and the window renders just
+    # those (plus the first show)
+    assert draws <= frames + 4 * seconds + 4, (draws, seconds)
+    assert draws <= renders <= draws + 2, (draws, renders, seconds)

@@ -72,7 +72,9 @@ class PreviewStats:
 
     Attributes:
         frames: Frames shown (distinct frame indices drawn in order).
-        draws: Redraws of the window.
+        draws: Redraws of the window asked for by the preview (a new frame, the readout).
+        renders: Every render of the window: the preview's draws plus the ones VTK's
+            interactor makes itself (orbit, zoom, widgets).
         wall_time: [s] from the first to the last draw.
         draw_times: [s] per draw: applying the frame to VTK plus VTK's render.
         sim_frames: Frames the simulation produced; sim_time: [s] it spent on them;
@@ -85,6 +87,7 @@ class PreviewStats:
 
     frames: int = 0
     draws: int = 0
+    renders: int = 0
     wall_time: float = 0.0
     rss_start: int = 0
     rss_end: int = 0
@@ -124,7 +127,8 @@ class PreviewStats:
         return 1e3 * self.sim_cpu / self.sim_frames if self.sim_frames else 0.0
 
     def summary(self) -> str:
-        return (f"{self.frames} frames shown, {self.draws} draws in {self.wall_time:.2f} s: "
+        return (f"{self.frames} frames shown, {self.draws} draws ({self.renders} renders of "
+                f"the window) in {self.wall_time:.2f} s: "
                 f"{self.fps:.1f} frames/s drawn (median draw {self.draw_ms:.1f} ms, "
                 f"{self.cpu_ms:.1f} ms CPU per draw); {self.frames_fps:.1f} new frames/s; "
                 f"simulation {self.sim_fps:.1f} frames/s ({self.sim_cpu_ms:.1f} ms CPU per "
@@ -723,6 +727,7 @@ class Preview:
 
         def on_end(*_):
             t = time.perf_counter()
+            self.stats.renders += 1
             self.clock.tick(t, t - start[0], time.process_time() - self._sim_cpu)
 
         win.AddObserver("StartEvent", on_start)
@@ -813,13 +818,19 @@ class Preview:
         self._begin(frames)
         self._in_window = True
         t0 = time.perf_counter()
+        # Our own timer observer, not pyvista's add_timer_event: its Timer renders the
+        # whole window after every callback, so the window was redrawn max_fps times a
+        # second even when nothing changed (measured under Xvfb, 640x360: forest 12.9
+        # frames/s at 56 ms CPU per draw; with this timer _tick draws only a changed view).
+        iren = self.plotter.iren.interactor
+        observer = iren.AddObserver("TimerEvent", self._tick)
+        timer = iren.CreateRepeatingTimer(max(int(1000 / self.max_fps), 1))
         try:
-            self.plotter.add_timer_event(max_steps=10 ** 9,
-                                         duration=max(int(1000 / self.max_fps), 1),
-                                         callback=self._tick)
             self.plotter.show(title=f"kinema preview: {self.source.name}", auto_close=False)
         finally:
             self._in_window = False
+            iren.DestroyTimer(timer)
+            iren.RemoveObserver(observer)
             stats = self._finish(t0)
         return stats
 
