@@ -3,11 +3,17 @@
 Rows (group "preview"): ``preview demo`` / ``flock`` / ``forest``: frames/s of the preview
 drawing new frames of the scene at 640x360 (the kept host snapshot written into the VTK
 arrays, then one render, off-screen), baseline the GL renderer on the same Frame.
+``preview sim demo`` / ...: the live simulation as the preview runs it (each frame's
+substeps replayed as a Warp CPU graph, same bits) beside plain launches (``kinema run``).
 Issue 16's target: >= 30 frames/s on the 2-core CPU machine (llvmpipe).
+
+Run under ``xvfb-run`` (or with any display) to add the real window's figures
+(``window_*`` extras: ``Preview.show_window`` playing the scene at its fps).
 """
 
 from __future__ import annotations
 
+import os
 import time
 
 from .runner import Bench, benchmark
@@ -35,12 +41,30 @@ def bench_preview_scenes(b: Bench) -> None:
     for scene in PREVIEW_SCENES[:1] if b.smoke else PREVIEW_SCENES:
         over = ["particles[0].count=200", "sim.substeps=1"] if b.smoke else []
         _preview_scene_row(b, scene, over, w, h, frames)
+        _preview_sim_row(b, scene, over, 3 if b.smoke else 20)
+
+
+def _preview_sim_row(b: Bench, scene: str, overrides: list[str], frames: int) -> None:
+    """``preview sim <scene>``: frames/s of the live simulation the preview runs (a CPU
+    graph replay per frame) vs plain launches, the two stepped alternately (same load)."""
+    import render
+    from render.preview import replay_frames_on_cpu
+
+    plain = render.load(scene, overrides=overrides, device=b.device)
+    graph = render.load(scene, overrides=overrides, device=b.device)
+    if not replay_frames_on_cpu(graph.simulator):
+        return  # CUDA: the simulator captures graphs itself
+    t_plain = b.time_host(plain.simulator.step_frame, inner=frames)
+    t_graph = b.time_host(graph.simulator.step_frame, inner=frames)
+    same = bool((plain.simulator.state.particle_x.numpy()
+                 == graph.simulator.state.particle_x.numpy()).all())
+    b.add(f"preview sim {scene}", n=graph.model.particle_count, timing=t_graph, work=1.0,
+          unit="frames/s", baseline="plain launches", baseline_timing=t_plain, scene=scene,
+          same_bits=same)
 
 
 def _preview_scene_row(b: Bench, scene: str, overrides: list[str], w: int, h: int,
                        frames: int) -> None:
-    import os
-
     import render
     from render.gl import GLRenderer
     from render.preview import Preview
@@ -49,6 +73,8 @@ def _preview_scene_row(b: Bench, scene: str, overrides: list[str], w: int, h: in
     p = Preview(shot, off_screen=True, window_size=(w, h), realtime=False, max_fps=1000.0)
     try:
         live = p.play(frames)
+        p.realtime, p.max_fps = True, 60.0  # as the window plays: at the scene's fps
+        live_rt = p.play(2 * frames)
         kept = list(range(*p.history.span()))
         order = iter(kept * (4 * b.repeat + 8))
 
@@ -69,6 +95,7 @@ def _preview_scene_row(b: Bench, scene: str, overrides: list[str], w: int, h: in
         tris, actors = p.triangles, p.n_actors()
     finally:
         p.close()
+    window = _window_stats(scene, overrides, w, h, 2 * frames, b.device)
     frame = shot.frame()
     gl = GLRenderer(w, h, samples=1)
     try:
@@ -79,5 +106,31 @@ def _preview_scene_row(b: Bench, scene: str, overrides: list[str], w: int, h: in
           baseline="gl renderer", baseline_timing=t_gl, resolution=f"{w}x{h}",
           scene=scene, actors=actors, cpu_ms=cpu_ms,
           redraw_fps=1.0 / t_redraw.median, live_fps=live.fps,
-          live_new_fps=live.frames_fps, sim_fps=live.sim_fps, gl_fps=1.0 / t_gl.median,
-          load=os.getloadavg()[0])
+          live_new_fps=live.frames_fps, sim_fps=live.sim_fps, sim_cpu_ms=live.sim_cpu_ms,
+          live_rt_fps=live_rt.frames_fps, live_rt_cpu_ms=_cpu_per_frame(live_rt),
+          gl_fps=1.0 / t_gl.median, **window, load=os.getloadavg()[0])
+
+
+def _cpu_per_frame(stats) -> float:
+    """[ms] process CPU time (all threads) per frame shown."""
+    return 1e3 * stats.cpu_time / stats.frames if stats.frames else 0.0
+
+
+def _window_stats(scene: str, overrides: list[str], w: int, h: int, frames: int,
+                  device) -> dict:
+    """The real window playing ``frames`` frames at the scene's fps (only where a display
+    opens, e.g. under xvfb-run): new frames/s, CPU ms per frame, renders per frame."""
+    import render
+    from render.preview import Preview, display_problem
+
+    if display_problem() is not None or os.environ.get("VTK_DEFAULT_OPENGL_WINDOW"):
+        return {}
+    p = Preview(render.load(scene, overrides=overrides, device=device), window_size=(w, h))
+    try:
+        p.show_window(frames=min(frames, 3))  # warm-up (first draws, compilation)
+        st = p.show_window(frames=frames)
+    finally:
+        p.close()
+    return dict(window_fps=st.frames_fps, window_cpu_ms=_cpu_per_frame(st),
+                window_sim_cpu_ms=st.sim_cpu_ms,
+                window_renders_per_frame=st.renders / max(st.frames, 1))
