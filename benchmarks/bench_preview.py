@@ -15,8 +15,9 @@ from __future__ import annotations
 
 import os
 import time
+from dataclasses import replace
 
-from .runner import Bench, benchmark
+from .runner import Bench, _timing, benchmark
 
 # Shipped scenes the preview must keep up with (issue 16: >= 30 frames/s at 640x360).
 PREVIEW_SCENES = ("demo", "flock", "forest")
@@ -32,9 +33,12 @@ def bench_preview_scenes(b: Bench) -> None:
     which unlike wall time does not grow when other processes share the cores; ``redraw_fps``
     is a redraw of an unchanged frame (orbiting the camera); ``live_*`` come from
     :meth:`Preview.play`, the window's own loop with the simulation on its thread
-    (``live_fps``: redraws/s, ``live_new_fps``: new frames/s, ``sim_fps``); ``load`` is the
-    1-minute load average when the row was measured (2 cores here: above 2 means the
-    figures are pessimistic).
+    (``live_fps``: redraws/s, ``live_new_fps``: new frames/s, ``sim_fps``, ``sim_cpu_ms``:
+    the simulation thread's CPU time per frame, its floor) as fast as frames come;
+    ``live_rt_*``: the same loop at the scene's fps (as the window plays; ``live_rt_cpu_ms``
+    is the process CPU time per frame shown); ``window_*`` (only where a display opens, e.g.
+    under ``xvfb-run``): a real window; ``load`` is the 1-minute load average when the row
+    was measured (2 cores here: above 2 means the figures are pessimistic).
     """
     w, h = (96, 64) if b.smoke else (640, 360)
     frames = 4 if b.smoke else 30
@@ -46,7 +50,8 @@ def bench_preview_scenes(b: Bench) -> None:
 
 def _preview_sim_row(b: Bench, scene: str, overrides: list[str], frames: int) -> None:
     """``preview sim <scene>``: frames/s of the live simulation the preview runs (a CPU
-    graph replay per frame) vs plain launches, the two stepped alternately (same load)."""
+    graph replay per frame) vs plain launches, timed alternately (both see the same load);
+    ``same_bits``: their positions are equal after the run."""
     import render
     from render.preview import replay_frames_on_cpu
 
@@ -54,8 +59,17 @@ def _preview_sim_row(b: Bench, scene: str, overrides: list[str], frames: int) ->
     graph = render.load(scene, overrides=overrides, device=b.device)
     if not replay_frames_on_cpu(graph.simulator):
         return  # CUDA: the simulator captures graphs itself
-    t_plain = b.time_host(plain.simulator.step_frame, inner=frames)
-    t_graph = b.time_host(graph.simulator.step_frame, inner=frames)
+    steps = {"plain": (plain.simulator, []), "graph": (graph.simulator, [])}
+    for sim_, _ in steps.values():
+        for _ in range(max(b.warmup, 2)):
+            sim_.step_frame()  # compilation; the graph's two captures (buffer parities)
+    for _ in range(b.repeat):  # alternately, so that both see the same machine load
+        for sim_, samples in steps.values():
+            t0 = time.perf_counter()
+            for _ in range(frames):
+                sim_.step_frame()
+            samples.append((time.perf_counter() - t0) / frames)
+    t_plain, t_graph = (_timing(samples) for _, samples in steps.values())
     same = bool((plain.simulator.state.particle_x.numpy()
                  == graph.simulator.state.particle_x.numpy()).all())
     b.add(f"preview sim {scene}", n=graph.model.particle_count, timing=t_graph, work=1.0,
@@ -72,9 +86,9 @@ def _preview_scene_row(b: Bench, scene: str, overrides: list[str], w: int, h: in
     shot = render.load(scene, overrides=overrides, device=b.device)
     p = Preview(shot, off_screen=True, window_size=(w, h), realtime=False, max_fps=1000.0)
     try:
-        live = p.play(frames)
+        live = replace(p.play(frames))  # copies: the frames shown below count in p.stats
         p.realtime, p.max_fps = True, 60.0  # as the window plays: at the scene's fps
-        live_rt = p.play(2 * frames)
+        live_rt = replace(p.play(2 * frames))
         kept = list(range(*p.history.span()))
         order = iter(kept * (4 * b.repeat + 8))
 
