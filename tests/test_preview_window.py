@@ -10,6 +10,7 @@ import re
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -418,28 +419,33 @@ def test_bad_preview_options_exit_2(tmp_path, capsys, opt):
 
 @pytest.mark.skipif(shutil.which("xvfb-run") is None,
                     reason="needs xvfb-run (apt-get install xvfb xauth) for a real window")
-def test_real_window_under_xvfb_draws_only_changed_views():
-    """``kinema preview`` in a real X window (Xvfb, GLX on llvmpipe) plays the frames asked
-    for and renders the window only when the view changed: once per new frame or readout
-    change (pyvista's own timer event used to render after every tick, 60 times a second).
+def test_real_window_under_xvfb():
+    """Real preview windows (Xvfb, GLX on llvmpipe; ``tests/_preview_window_probe.py``):
+
+    - the window renders only a changed view: once per new frame or readout change
+      (pyvista's timer event rendered after every 60 Hz tick);
+    - the q key ends the session;
+    - the simulation thread is not starved of the GIL by the window's event loop: a step
+      that takes the GIL 20 times (1 ms sleeps) costs ~0.02-0.03 s per frame (inside VTK's
+      Start() loop it took 0.25 s: the GIL came free only in the window's callbacks).
     """
-    code = "import sys; from render.cli import main; sys.exit(main(sys.argv[1:]))"
-    # (off-screen previews earlier in this process set VTK_DEFAULT_OPENGL_WINDOW to EGL)
-    env = {k: v for k, v in os.environ.items()
+    import json
+
+    env = {k: v for k, v in os.environ.items()  # (earlier off-screen previews set it to EGL)
            if k not in ("DISPLAY", "WAYLAND_DISPLAY", "VTK_DEFAULT_OPENGL_WINDOW")}
-    frames = 24
-    proc = subprocess.run(
-        ["xvfb-run", "-a", "-s", "-screen 0 640x480x24", sys.executable, "-c", code,
-         "preview", "forest", "--frames", str(frames), "--resolution", "160x90",
-         "--device", "cpu"], capture_output=True, text=True, timeout=300, env=env)
+    probe = Path(__file__).with_name("_preview_window_probe.py")
+    proc = subprocess.run(["xvfb-run", "-a", "-s", "-screen 0 640x480x24", sys.executable,
+                           str(probe)], capture_output=True, text=True, timeout=300, env=env,
+                          cwd=probe.parent.parent)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    m = re.search(r"(\d+) frames shown, (\d+) draws \((\d+) renders of the window\) in "
-                  r"([\d.]+) s", proc.stdout)
-    assert m, proc.stdout[-2000:]
-    shown, draws, renders, seconds = int(m[1]), int(m[2]), int(m[3]), float(m[4])
-    assert shown == frames
-    # ticks come at max_fps (60/s): a render per tick would be ~60 * seconds. The preview
-    # draws a new frame or a changed readout (<= 4/s) only, and the window renders just
-    # those (plus the first show)
-    assert draws <= frames + 4 * seconds + 4, (draws, seconds)
-    assert draws <= renders <= draws + 2, (draws, renders, seconds)
+    line = next((ln for ln in proc.stdout.splitlines() if ln.startswith("PROBE ")), None)
+    assert line, proc.stdout[-2000:] + proc.stderr[-2000:]
+    out = json.loads(line[len("PROBE "):])
+    play = out["play"]
+    assert play["frames"] == 24
+    # ticks come at max_fps (60/s): a render per tick would be ~60 * seconds
+    assert play["draws"] <= 24 + 4 * play["seconds"] + 4, play
+    assert play["draws"] <= play["renders"] <= play["draws"] + 2, play
+    assert out["q"] == {"frames": 6, "cursor": 5}
+    assert out["gil"]["frames"] == 12
+    assert out["gil"]["seconds_per_sim_frame"] < 0.1, out["gil"]

@@ -293,7 +293,6 @@ class Preview:
         self._dirty = True  # the view changed since it was last drawn
         self._sim_cpu = 0.0  # [s] CPU time spent simulating / reading frames (all threads)
         self.redraw_always = False  # draw on every tick even when nothing changed
-        self._in_window = False
         self._cpu0 = 0.0
         self.realtime = realtime
         self._due = 0.0
@@ -780,8 +779,6 @@ class Preview:
             self.stats.draw_times[-1] += apply_s
         if self._end is not None and self.cursor >= self._end:
             self._done = True
-            if self._in_window:
-                self.plotter.iren.interactor.TerminateApp()
 
     def _start_producer(self) -> None:
         if self._producer is not None:
@@ -816,23 +813,41 @@ class Preview:
     def show_window(self, *, frames: int | None = None) -> PreviewStats:
         """Open the window and play until it is closed (or ``frames`` frames were shown)."""
         self._begin(frames)
-        self._in_window = True
         t0 = time.perf_counter()
-        # Our own timer observer, not pyvista's add_timer_event: its Timer renders the
-        # whole window after every callback, so the window was redrawn max_fps times a
-        # second even when nothing changed (measured under Xvfb, 640x360: forest 12.9
-        # frames/s at 56 ms CPU per draw; with this timer _tick draws only a changed view).
-        iren = self.plotter.iren.interactor
-        observer = iren.AddObserver("TimerEvent", self._tick)
-        timer = iren.CreateRepeatingTimer(max(int(1000 / self.max_fps), 1))
         try:
-            self.plotter.show(title=f"kinema preview: {self.source.name}", auto_close=False)
+            # pyvista's show() opens the window and, with interactive_update, returns
+            # instead of entering VTK's event loop: the loop below is our own. VTK's
+            # interactor Start() holds the GIL while it waits for events, so the simulation
+            # thread advanced only inside the window's Python callbacks (measured under
+            # Xvfb: demo's simulation at 211 ms per frame beside a 200 ms timer, 68 ms
+            # beside a 16 ms one, for 36 ms of CPU). And pyvista's add_timer_event renders
+            # the whole window after every tick even when nothing changed.
+            self.plotter.show(title=f"kinema preview: {self.source.name}", auto_close=False,
+                              interactive_update=True)
+            iren = self.plotter.iren.interactor
+            if not iren.GetInitialized():
+                iren.Initialize()
+            self._window_loop(iren)
         finally:
-            self._in_window = False
-            iren.DestroyTimer(timer)
-            iren.RemoveObserver(observer)
             stats = self._finish(t0)
         return stats
+
+    def _window_loop(self, iren) -> None:
+        """Until the window closes (q, the close button) or the session ends: the window's
+        events (keys, mouse: VTK renders orbit and zoom itself), then one :meth:`_tick`
+        (advance, readout, draw a changed view) at up to ``max_fps``. Between ticks the
+        thread sleeps without the GIL, so the simulation thread runs."""
+        period = 1.0 / self.max_fps if self.max_fps > 0 else 0.0
+        nxt = time.perf_counter()
+        while not self._done:
+            iren.ProcessEvents()
+            if iren.GetDone():
+                break
+            now = time.perf_counter()
+            if now < nxt:
+                time.sleep(nxt - now)
+            nxt = max(nxt + period, time.perf_counter() - period)
+            self._tick()
 
     def play(self, frames: int | None = None, *, seconds: float | None = None,
              on_draw=None) -> PreviewStats:
