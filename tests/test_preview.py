@@ -136,7 +136,9 @@ class _MeshShot:
 
 
 def test_mesh_updates_and_wireframe():
-    p = Preview(_MeshShot(), off_screen=True, window_size=(96, 64))
+    # no text: the pixel count below is the ball's (the readout's lines change every frame)
+    p = Preview(_MeshShot(), off_screen=True, window_size=(96, 64), show_readout=False,
+                show_keys=False)
     try:
         v = p.mesh_views["ball"]
         assert v.actors[0].mapper.dataset is v.poly  # VTK draws our dataset, not a copy

@@ -554,24 +554,29 @@ class Preview:
 
     # -- readout and slider ----------------------------------------------------------
     def readout(self) -> str:
+        """The readout's lines: frame and time (and "(paused)"), the drawing's rates, the
+        simulation's rates and the history kept (short lines: the slider shares the bottom)."""
         snap = self.shown
-        text = f"frame {snap.index}  t = {snap.time:.3f} s" if snap is not None else ""
-        text += (f"   {self.clock.fps():5.1f} frames/s (draw {self.clock.draw_ms():.1f} ms, "
-                 f"CPU {self.clock.cpu_ms():.1f} ms)")
+        lines = [f"frame {snap.index}  t = {snap.time:.3f} s" if snap is not None else ""]
+        if not self.playing:
+            lines[0] += "   (paused)"
+        lines.append(f"{self.clock.fps():5.1f} frames/s (draw {self.clock.draw_ms():.1f} ms, "
+                     f"CPU {self.clock.cpu_ms():.1f} ms)")
+        more = []
         if self.stats.sim_time > 0:
             what = "read" if self.source.seekable else "sim"
-            text += (f"   {what} {self.stats.sim_fps:.1f} frames/s "
-                     f"({self.stats.sim_cpu_ms:.0f} ms CPU)")
+            more.append(f"{what} {self.stats.sim_fps:.1f} frames/s "
+                        f"({self.stats.sim_cpu_ms:.0f} ms CPU)")
         span = self.history.span()
         if span is not None:
             mb = 2 ** 20
-            text += (f"   history {span[0]}-{span[1]} "
-                     f"({self.history.nbytes / mb:.0f}/{self.history.max_bytes / mb:.0f} MB)")
-        if not self.playing:
-            text += "   (paused)"
+            more.append(f"history {span[0]}-{span[1]} "
+                        f"({self.history.nbytes / mb:.0f}/{self.history.max_bytes / mb:.0f} MB)")
+        if more:
+            lines.append("   ".join(more))
         if self.error is not None:
-            text += f"   error: {self.error}"
-        return text
+            lines.append(f"error: {self.error}")
+        return "\n".join(lines)
 
     def _update_readout(self, *, force: bool = False) -> None:
         if self._status is None:
