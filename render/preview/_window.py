@@ -1,13 +1,15 @@
 """The preview window: VTK views of a source, a frame-rate readout, a time slider, keys.
 
-Interactive, the window's timer (up to ``max_fps``) advances, updates the readout and
-draws when the view changed, while a producer thread simulates the live scene (or reads the
-stage) ahead of it (Warp and VTK both release the GIL, so on two cores the simulation and
-llvmpipe's drawing overlap). Playback advances at the scene's fps in wall time, or as fast
-as frames come when that is slower; orbit and zoom stay at the drawing rate either way.
+Interactive, the window's own loop (window events, then one tick at up to ``max_fps``)
+advances, updates the readout and draws when the view changed, while a producer thread
+simulates the live scene (or reads the stage) ahead of it (Warp's kernels and VTK's renders
+release the GIL, and the loop sleeps between ticks rather than waiting inside VTK's
+``Start()``, which holds it; so on two cores the simulation and llvmpipe's drawing
+overlap). Playback advances at the scene's fps in wall time, or as fast as frames come when
+that is slower; orbit and zoom stay at the drawing rate either way.
 Every frame shown goes into the history (host memory, bounded by ``history_mb``), which the
-slider and the arrow keys scrub. :meth:`Preview.play` runs the same loop without the
-window's event loop (off-screen: tests, benchmarks). :meth:`Preview.run` /
+slider and the arrow keys scrub. :meth:`Preview.play` runs the same ticks without the
+window's events (off-screen: tests, benchmarks). :meth:`Preview.run` /
 :meth:`Preview.record` run in the calling thread, one frame per image.
 """
 
