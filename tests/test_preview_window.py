@@ -62,6 +62,12 @@ def test_play_advances_scrub_goes_back_keys_step():
             r"([\d.]+) frames/s \(draw ([\d.]+) ms, CPU ([\d.]+) ms\)", text).groups())
         assert fps > 0 and draw_ms > 0 and cpu_ms > 0
         assert stats.fps > 0 and stats.cpu_time > 0
+        # ... and the simulation's rate with its thread's CPU time per frame (its floor),
+        # which cannot exceed the wall time it took
+        sim_fps, sim_ms = map(float, re.search(r"sim ([\d.]+) frames/s \((\d+) ms CPU\)",
+                                               text).groups())
+        assert sim_fps > 0 and stats.sim_cpu_ms > 0
+        assert stats.sim_cpu * 0.999 <= stats.sim_time + 1e-3
         assert p.history.span() == (0, 5)
         # scrub back (the slider's callback): exactly the positions of frame 2
         p._on_slider(2.2)
