@@ -5,7 +5,12 @@ plays back at the live run's positions, and the CLI's bad-input paths exit 2."""
 
 from __future__ import annotations
 
+import os
 import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -57,6 +62,12 @@ def test_play_advances_scrub_goes_back_keys_step():
             r"([\d.]+) frames/s \(draw ([\d.]+) ms, CPU ([\d.]+) ms\)", text).groups())
         assert fps > 0 and draw_ms > 0 and cpu_ms > 0
         assert stats.fps > 0 and stats.cpu_time > 0
+        # ... and the simulation's rate with its thread's CPU time per frame (its floor),
+        # which cannot exceed the wall time it took
+        sim_fps, sim_ms = map(float, re.search(r"sim ([\d.]+) frames/s \((\d+) ms CPU\)",
+                                               text).groups())
+        assert sim_fps > 0 and stats.sim_cpu_ms > 0
+        assert stats.sim_cpu * 0.999 <= stats.sim_time + 1e-3
         assert p.history.span() == (0, 5)
         # scrub back (the slider's callback): exactly the positions of frame 2
         p._on_slider(2.2)
@@ -410,3 +421,37 @@ def test_bad_preview_options_exit_2(tmp_path, capsys, opt):
     assert main(["preview", "demo", "--off-screen", "--out", str(tmp_path), *opt]) == 2
     assert opt[0] in capsys.readouterr().err
     assert not any(tmp_path.iterdir())  # nothing written
+
+
+@pytest.mark.skipif(shutil.which("xvfb-run") is None,
+                    reason="needs xvfb-run (apt-get install xvfb xauth) for a real window")
+def test_real_window_under_xvfb():
+    """Real preview windows (Xvfb, GLX on llvmpipe; ``tests/_preview_window_probe.py``):
+
+    - the window renders only a changed view: once per new frame or readout change
+      (pyvista's timer event rendered after every 60 Hz tick);
+    - the q key ends the session;
+    - the simulation thread is not starved of the GIL by the window's event loop: a step
+      that takes the GIL 20 times (1 ms sleeps) costs ~0.02-0.03 s per frame (inside VTK's
+      Start() loop it took 0.25 s: the GIL came free only in the window's callbacks).
+    """
+    import json
+
+    env = {k: v for k, v in os.environ.items()  # (earlier off-screen previews set it to EGL)
+           if k not in ("DISPLAY", "WAYLAND_DISPLAY", "VTK_DEFAULT_OPENGL_WINDOW")}
+    probe = Path(__file__).with_name("_preview_window_probe.py")
+    proc = subprocess.run(["xvfb-run", "-a", "-s", "-screen 0 640x480x24", sys.executable,
+                           str(probe)], capture_output=True, text=True, timeout=300, env=env,
+                          cwd=probe.parent.parent)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    line = next((ln for ln in proc.stdout.splitlines() if ln.startswith("PROBE ")), None)
+    assert line, proc.stdout[-2000:] + proc.stderr[-2000:]
+    out = json.loads(line[len("PROBE "):])
+    play = out["play"]
+    assert play["frames"] == 24
+    # ticks come at max_fps (60/s): a render per tick would be ~60 * seconds
+    assert play["draws"] <= 24 + 4 * play["seconds"] + 4, play
+    assert play["draws"] <= play["renders"] <= play["draws"] + 2, play
+    assert out["q"] == {"frames": 6, "cursor": 5}
+    assert out["gil"]["frames"] == 12
+    assert out["gil"]["seconds_per_sim_frame"] < 0.1, out["gil"]

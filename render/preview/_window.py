@@ -1,13 +1,15 @@
 """The preview window: VTK views of a source, a frame-rate readout, a time slider, keys.
 
-Interactive, the window's timer (up to ``max_fps``) advances, updates the readout and
-draws when the view changed, while a producer thread simulates the live scene (or reads the
-stage) ahead of it (Warp and VTK both release the GIL, so on two cores the simulation and
-llvmpipe's drawing overlap). Playback advances at the scene's fps in wall time, or as fast
-as frames come when that is slower; orbit and zoom stay at the drawing rate either way.
+Interactive, the window's own loop (window events, then one tick at up to ``max_fps``)
+advances, updates the readout and draws when the view changed, while a producer thread
+simulates the live scene (or reads the stage) ahead of it (Warp's kernels and VTK's renders
+release the GIL, and the loop sleeps between ticks rather than waiting inside VTK's
+``Start()``, which holds it; so on two cores the simulation and llvmpipe's drawing
+overlap). Playback advances at the scene's fps in wall time, or as fast as frames come when
+that is slower; orbit and zoom stay at the drawing rate either way.
 Every frame shown goes into the history (host memory, bounded by ``history_mb``), which the
-slider and the arrow keys scrub. :meth:`Preview.play` runs the same loop without the
-window's event loop (off-screen: tests, benchmarks). :meth:`Preview.run` /
+slider and the arrow keys scrub. :meth:`Preview.play` runs the same ticks without the
+window's events (off-screen: tests, benchmarks). :meth:`Preview.run` /
 :meth:`Preview.record` run in the calling thread, one frame per image.
 """
 
@@ -72,10 +74,14 @@ class PreviewStats:
 
     Attributes:
         frames: Frames shown (distinct frame indices drawn in order).
-        draws: Redraws of the window.
+        draws: Redraws of the window asked for by the preview (a new frame, the readout).
+        renders: Every render of the window: the preview's draws plus the ones VTK's
+            interactor makes itself (orbit, zoom, widgets).
         wall_time: [s] from the first to the last draw.
         draw_times: [s] per draw: applying the frame to VTK plus VTK's render.
-        sim_frames: Frames the simulation produced; sim_time: [s] it spent on them.
+        sim_frames: Frames the simulation produced; sim_time: [s] it spent on them;
+            sim_cpu: [s] CPU time of the thread that produced them (the simulation's
+            floor: 1000 / ``sim_cpu_ms`` frames/s on a core of its own).
         cpu_time: [s] CPU time of the whole process (all threads: llvmpipe's, the
             simulation's) over the session; unlike wall time it does not grow when other
             processes share the cores.
@@ -83,6 +89,7 @@ class PreviewStats:
 
     frames: int = 0
     draws: int = 0
+    renders: int = 0
     wall_time: float = 0.0
     rss_start: int = 0
     rss_end: int = 0
@@ -90,6 +97,7 @@ class PreviewStats:
     draw_times: list[float] = field(default_factory=list)
     sim_frames: int = 0
     sim_time: float = 0.0
+    sim_cpu: float = 0.0
     cpu_time: float = 0.0
 
     @property
@@ -115,11 +123,18 @@ class PreviewStats:
     def sim_fps(self) -> float:
         return self.sim_frames / self.sim_time if self.sim_time > 0 else 0.0
 
+    @property
+    def sim_cpu_ms(self) -> float:
+        """[ms] CPU time per simulated frame (stepping, Frame assembly, host snapshot)."""
+        return 1e3 * self.sim_cpu / self.sim_frames if self.sim_frames else 0.0
+
     def summary(self) -> str:
-        return (f"{self.frames} frames shown, {self.draws} draws in {self.wall_time:.2f} s: "
+        return (f"{self.frames} frames shown, {self.draws} draws ({self.renders} renders of "
+                f"the window) in {self.wall_time:.2f} s: "
                 f"{self.fps:.1f} frames/s drawn (median draw {self.draw_ms:.1f} ms, "
                 f"{self.cpu_ms:.1f} ms CPU per draw); {self.frames_fps:.1f} new frames/s; "
-                f"simulation {self.sim_fps:.1f} frames/s")
+                f"simulation {self.sim_fps:.1f} frames/s ({self.sim_cpu_ms:.1f} ms CPU per "
+                f"frame)")
 
 
 class _Clock:
@@ -227,6 +242,9 @@ class Preview:
         multi_samples: MSAA samples (0: off; on llvmpipe 4 samples cost ~4x the time).
         realtime: Play at the scene's fps in wall time (False: each frame as soon as it is
             simulated, as benchmarks do).
+        cpu_graph: Simulate a live scene on the CPU by replaying each frame's substeps as
+            a Warp CPU graph (:func:`render.preview.replay_frames_on_cpu`: the same bits,
+            less Python per kernel launch; False: plain launches, as ``kinema run``).
 
     Examples:
         >>> import render
@@ -241,7 +259,7 @@ class Preview:
                  show_keys: bool = True, show_readout: bool = True, slider: bool | None = None,
                  out_dir: Path | None = None, history_mb: float = DEFAULT_HISTORY_MB,
                  max_triangles: int | None = DEFAULT_MAX_TRIANGLES, max_fps: float = 60.0,
-                 multi_samples: int = 0, realtime: bool = True):
+                 multi_samples: int = 0, realtime: bool = True, cpu_graph: bool = True):
         if off_screen and not os.environ.get("DISPLAY"):
             # VTK's wheels try X first and warn; headless, go straight to EGL
             os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
@@ -251,7 +269,7 @@ class Preview:
         if history_mb < 0:
             raise ValueError(f"history_mb must be >= 0, got {history_mb}")
         self.pv = pv
-        self.source = as_source(source)
+        self.source = as_source(source, cpu_graph=cpu_graph)
         self.point_style = point_style
         self.out_dir = Path(out_dir) if out_dir is not None else Path("out") / self.source.name
         if window_size is None:
@@ -277,7 +295,6 @@ class Preview:
         self._dirty = True  # the view changed since it was last drawn
         self._sim_cpu = 0.0  # [s] CPU time spent simulating / reading frames (all threads)
         self.redraw_always = False  # draw on every tick even when nothing changed
-        self._in_window = False
         self._cpu0 = 0.0
         self.realtime = realtime
         self._due = 0.0
@@ -473,7 +490,9 @@ class Preview:
             self.latest = max(self.latest, snap.index)
             self.stats.sim_frames += 1
             self.stats.sim_time += time.perf_counter() - t0
-            self._sim_cpu += time.thread_time() - c0  # Warp's CPU kernels run in this thread
+            cpu = time.thread_time() - c0  # Warp's CPU kernels run in this thread
+            self.stats.sim_cpu += cpu
+            self._sim_cpu += cpu
         return snap
 
     def _snapshot(self, index: int) -> Snapshot | None:
@@ -537,23 +556,29 @@ class Preview:
 
     # -- readout and slider ----------------------------------------------------------
     def readout(self) -> str:
+        """The readout's lines: frame and time (and "(paused)"), the drawing's rates, the
+        simulation's rates and the history kept (short lines: the slider shares the bottom)."""
         snap = self.shown
-        text = f"frame {snap.index}  t = {snap.time:.3f} s" if snap is not None else ""
-        text += (f"   {self.clock.fps():5.1f} frames/s (draw {self.clock.draw_ms():.1f} ms, "
-                 f"CPU {self.clock.cpu_ms():.1f} ms)")
+        lines = [f"frame {snap.index}  t = {snap.time:.3f} s" if snap is not None else ""]
+        if not self.playing:
+            lines[0] += "   (paused)"
+        lines.append(f"{self.clock.fps():5.1f} frames/s (draw {self.clock.draw_ms():.1f} ms, "
+                     f"CPU {self.clock.cpu_ms():.1f} ms)")
+        more = []
         if self.stats.sim_time > 0:
             what = "read" if self.source.seekable else "sim"
-            text += f"   {what} {self.stats.sim_fps:.1f} frames/s"
+            more.append(f"{what} {self.stats.sim_fps:.1f} frames/s "
+                        f"({self.stats.sim_cpu_ms:.0f} ms CPU)")
         span = self.history.span()
         if span is not None:
             mb = 2 ** 20
-            text += (f"   history {span[0]}-{span[1]} "
-                     f"({self.history.nbytes / mb:.0f}/{self.history.max_bytes / mb:.0f} MB)")
-        if not self.playing:
-            text += "   (paused)"
+            more.append(f"history {span[0]}-{span[1]} "
+                        f"({self.history.nbytes / mb:.0f}/{self.history.max_bytes / mb:.0f} MB)")
+        if more:
+            lines.append("   ".join(more))
         if self.error is not None:
-            text += f"   error: {self.error}"
-        return text
+            lines.append(f"error: {self.error}")
+        return "\n".join(lines)
 
     def _update_readout(self, *, force: bool = False) -> None:
         if self._status is None:
@@ -708,6 +733,7 @@ class Preview:
 
         def on_end(*_):
             t = time.perf_counter()
+            self.stats.renders += 1
             self.clock.tick(t, t - start[0], time.process_time() - self._sim_cpu)
 
         win.AddObserver("StartEvent", on_start)
@@ -760,8 +786,6 @@ class Preview:
             self.stats.draw_times[-1] += apply_s
         if self._end is not None and self.cursor >= self._end:
             self._done = True
-            if self._in_window:
-                self.plotter.iren.interactor.TerminateApp()
 
     def _start_producer(self) -> None:
         if self._producer is not None:
@@ -796,17 +820,41 @@ class Preview:
     def show_window(self, *, frames: int | None = None) -> PreviewStats:
         """Open the window and play until it is closed (or ``frames`` frames were shown)."""
         self._begin(frames)
-        self._in_window = True
         t0 = time.perf_counter()
         try:
-            self.plotter.add_timer_event(max_steps=10 ** 9,
-                                         duration=max(int(1000 / self.max_fps), 1),
-                                         callback=self._tick)
-            self.plotter.show(title=f"kinema preview: {self.source.name}", auto_close=False)
+            # pyvista's show() opens the window and, with interactive_update, returns
+            # instead of entering VTK's event loop: the loop below is our own. VTK's
+            # interactor Start() holds the GIL while it waits for events, so the simulation
+            # thread advanced only inside the window's Python callbacks (measured under
+            # Xvfb: demo's simulation at 211 ms per frame beside a 200 ms timer, 68 ms
+            # beside a 16 ms one, for 36 ms of CPU). And pyvista's add_timer_event renders
+            # the whole window after every tick even when nothing changed.
+            self.plotter.show(title=f"kinema preview: {self.source.name}", auto_close=False,
+                              interactive_update=True)
+            iren = self.plotter.iren.interactor
+            if not iren.GetInitialized():
+                iren.Initialize()
+            self._window_loop(iren)
         finally:
-            self._in_window = False
             stats = self._finish(t0)
         return stats
+
+    def _window_loop(self, iren) -> None:
+        """Until the window closes (q, the close button) or the session ends: the window's
+        events (keys, mouse: VTK renders orbit and zoom itself), then one :meth:`_tick`
+        (advance, readout, draw a changed view) at up to ``max_fps``. Between ticks the
+        thread sleeps without the GIL, so the simulation thread runs."""
+        period = 1.0 / self.max_fps if self.max_fps > 0 else 0.0
+        nxt = time.perf_counter()
+        while not self._done:
+            iren.ProcessEvents()
+            if iren.GetDone():
+                break
+            now = time.perf_counter()
+            if now < nxt:
+                time.sleep(nxt - now)
+            nxt = max(nxt + period, time.perf_counter() - period)
+            self._tick()
 
     def play(self, frames: int | None = None, *, seconds: float | None = None,
              on_draw=None) -> PreviewStats:
