@@ -262,8 +262,11 @@ def test_cpu_graph_replay_gives_the_bits_of_plain_launches(name):
     for _ in range(4):
         plain.simulator.step_frame()
         live.step()
-    if live.shot.simulator.model.particle_count:
-        assert live.shot.simulator._graphs  # the frames did run as CPU graphs
+    sim_live = live.shot.simulator
+    if not getattr(sim_live.solver, "graph_capturable", True):
+        assert not sim_live._graphs  # a solver that reads back runs plain launches
+    elif sim_live.model.particle_count:
+        assert sim_live._graphs  # the frames did run as CPU graphs
     a, b = plain.frame(), live.frame()
     assert a.index == b.index == 4
     pairs = [(pa.positions, pb.positions) for pa, pb in zip(a.points, b.points, strict=True)]

@@ -18,10 +18,11 @@ def replay_frames_on_cpu(simulator) -> bool:
     Python cost of each launch (~25 us here, ~184 launches per ``demo`` frame) is paid once.
     The same kernels run on the same buffers in the same order: the positions are the same
     bits as ``kinema run`` (``tests/test_preview.py`` checks every shipped scene). Every
-    engine step is graph-capturable by design (it is one CUDA graph on GPU).
+    engine step is graph-capturable by design (it is one CUDA graph on GPU), except a
+    solver that says ``graph_capturable = False``.
 
-    Returns True when the simulator now replays graphs (False: not a CPU Simulator, or
-    already on).
+    Returns True when the simulator now replays graphs (False: not a CPU Simulator, a
+    solver that synchronizes inside its steps, or already on).
     """
     import warp as wp
 
@@ -29,6 +30,8 @@ def replay_frames_on_cpu(simulator) -> bool:
 
     if type(simulator) is not sim.Simulator or simulator.use_graph:
         return False
+    if not getattr(simulator.solver, "graph_capturable", True):
+        return False  # it reads back inside its steps (the energy-checked implicit step)
     if simulator.model.device.is_cuda or not hasattr(wp, "capture_launch"):
         return False
     simulator.use_graph = True
