@@ -437,6 +437,38 @@ def test_energy_check_is_only_for_passive_models():
     assert plain.graph_capturable and sim.Simulator(m, plain, fps=30, use_graph=True).use_graph
 
 
+def test_auto_substeps_leave_free_particles_at_the_scene_step():
+    """auto_substeps splits steps for the springs' sake; particles in no spring (a cloud, an
+    emitter's pool) keep the scene's step: a free particle before and one after the cloth
+    follow semi-implicit Euler at dt = frame / substeps exactly (x_n = x0 + v0 t +
+    g dt^2 n (n + 1) / 2), and the cloth moves bit for bit as without them."""
+    def build(free):
+        b = sim.ModelBuilder()
+        if free:
+            b.add_particle((5.0, 10.0, 0.0), vel=(1.0, 2.0, 0.0), mass=0.1)
+        sim.add_cloth_grid(b, corner=(0, 2, 0), edge_u=(1, 0, 0), edge_v=(0, 0, 1),
+                           resolution=(6, 6), mass=0.2, stiffness=5e3, damping=0.1,
+                           pin_edge="v_min")
+        if free:
+            b.add_particle((-5.0, 10.0, 0.0), vel=(0.0, 0.0, 3.0), mass=0.1)
+        model = b.finalize("cpu")
+        s = sim.Simulator(model, sim.make_solver("springs", model, auto_substeps=True),
+                          fps=30, substeps=2)
+        assert s.solver.inner_steps(s.dt) > 4  # the springs do take smaller steps
+        s.run(3)
+        return s
+
+    with_free, alone = build(True), build(False)
+    x = with_free.state.particle_x.numpy()
+    assert np.array_equal(x[1:-1], alone.state.particle_x.numpy())
+    dt, n = 1 / 60, 6
+    drop = -9.81 * dt * dt * n * (n + 1) / 2
+    np.testing.assert_allclose(x[0], [5.0 + 1.0 * n * dt, 10.0 + 2.0 * n * dt + drop, 0.0],
+                               rtol=0, atol=2e-6)
+    np.testing.assert_allclose(x[-1], [-5.0, 10.0 + drop, 3.0 * n * dt], rtol=0, atol=2e-6)
+    assert with_free.state.time.numpy()[0] == pytest.approx(3 / 30, abs=1e-7)  # float32 dt
+
+
 def test_friction_holds_cloth_on_a_slope_box():
     def slide(friction):
         b = sim.ModelBuilder(gravity=(3.0, -9.81, 0.0))  # tilted gravity = a slope

@@ -226,6 +226,7 @@ def step_semi_implicit(
     dt: float,
     substep: int,
     flags: int,
+    offset: int,
     # State out:
     x_out: wp.array[wp.vec3],
     v_out: wp.array[wp.vec3],
@@ -237,9 +238,10 @@ def step_semi_implicit(
 
     ``has_other``: 0 = springs gathered here and nothing else; 1 = also add f_other;
     2 = f_other already holds every coupled force (the CPU scatter path): add it and clear
-    it for the next step."""
-    tid = wp.tid()
-    advance_time(tid, time_in, time_out, dt)
+    it for the next step. Thread t steps particle ``offset + t`` (a launch may cover a
+    range: the free particles of an ``auto_substeps`` model take one step of their own)."""
+    advance_time(wp.tid(), time_in, time_out, dt)
+    tid = wp.tid() + offset
     x = x_in[tid]
     v = v_in[tid]
     w = inv_mass[tid]
@@ -300,6 +302,7 @@ def _make_step_serial(has_drag: bool, has_colliders: bool):
         dt: float,
         substep: int,
         flags: int,
+        offset: int,  # thread t steps particle offset + t (as step_semi_implicit)
         # Scratch (in / out): forces carried forward to higher particles; zero between steps,
         # and may hold other coupled forces accumulated before this launch
         f_acc: wp.array[wp.vec3],
@@ -315,8 +318,8 @@ def _make_step_serial(has_drag: bool, has_colliders: bool):
         springs (i, j > i) to both ends and then integrates particle i. Never launched on CUDA
         (there the gather kernel, which needs no ordering, is used). Specialized at import
         for the four (drag, colliders) combinations so absent terms cost nothing."""
-        tid = wp.tid()
-        advance_time(tid, time_in, time_out, dt)
+        advance_time(wp.tid(), time_in, time_out, dt)
+        tid = wp.tid() + offset
         x = x_in[tid]
         v = v_in[tid]
         fs = f_acc[tid]

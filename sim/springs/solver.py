@@ -166,6 +166,15 @@ class SolverSprings(_SpringSolverBase):
         self.max_dt = safety * bound if (auto_substeps and bound) else None
         self._scratch = None
         self._f = None
+        # auto_substeps: particles outside the index range of the spring particles (a
+        # cloud, an emitter's pool) are coupled to nothing (no other coupled force), so
+        # they take the scene's step once instead of every inner step: the inner steps
+        # cover the springs' range only
+        m_n = model.particle_count
+        self.spring_range = (0, m_n)
+        idx = self.springs.spring_indices if self.springs.spring_count else None
+        if self.max_dt is not None and idx is not None and idx.size and not self.others:
+            self.spring_range = (int(idx.min()), min(m_n, int(idx.max()) + 1))
 
     def inner_steps(self, dt: float) -> int:
         """Fused steps one ``step(dt)`` takes (> 1 only with ``auto_substeps``)."""
@@ -183,11 +192,16 @@ class SolverSprings(_SpringSolverBase):
         if n == 1:
             self._step(state_in, state_out, dt, substep)
         else:
+            lo, hi = self.spring_range
+            # the free particles first: one step each (the time is then the chain's)
+            for a, b in ((0, lo), (hi, m.particle_count)):
+                if b > a:
+                    self._step(state_in, state_out, dt, substep, a, b)
             a = self._scratch_state(state_in)
             src = state_in
             for k in range(n):
                 dst = state_out if (n - 1 - k) % 2 == 0 else a
-                self._step(src, dst, dt / n, substep)
+                self._step(src, dst, dt / n, substep, lo, hi)
                 src = dst
         state_out.forces_valid = False
         _carry(state_in, state_out)
@@ -196,11 +210,15 @@ class SolverSprings(_SpringSolverBase):
         self._scratch = _scratch_like(self.model, like, self._scratch)
         return self._scratch
 
-    def _step(self, state_in, state_out, dt: float, substep: int) -> None:
-        self._replay(self._key(state_in, state_out, dt), int(substep),
-                     lambda seq: self._build_step(seq, state_in, state_out, dt, substep))
+    def _step(self, state_in, state_out, dt: float, substep: int, lo: int = 0,
+              hi: int | None = None) -> None:
+        hi = self.model.particle_count if hi is None else hi
+        self._replay((*self._key(state_in, state_out, dt), lo, hi), int(substep),
+                     lambda seq: self._build_step(seq, state_in, state_out, dt, substep, lo, hi))
 
-    def _build_step(self, seq, state_in, state_out, dt: float, substep: int) -> None:
+    def _build_step(self, seq, state_in, state_out, dt: float, substep: int, lo: int,
+                    hi: int) -> None:
+        """The fused step of particles [lo, hi) (all of them but with auto_substeps)."""
         m = self.model
         sp = self.springs
         f_other = state_in.particle_f
@@ -220,20 +238,20 @@ class SolverSprings(_SpringSolverBase):
                 self._call(seq, others)
             K.require_serial_cpu(m.device, "step_semi_implicit_serial")
             self._launch(
-                seq, K.STEP_SERIAL[self.flags], m.particle_count,
+                seq, K.STEP_SERIAL[self.flags], hi - lo,
                 [m.particle_mass, m.particle_inv_mass, m.particle_radius, m.force_params,
                  m.collider_params, self.guard.params, sp.up_offsets, sp.up_codes, sp.up_rest,
                  sp.group_kc, state_in.particle_x, state_in.particle_v,
                  state_in.particle_alive, state_in.time, float(dt), int(substep),
-                 self.flags, f_acc],
+                 self.flags, lo, f_acc],
                 [state_out.particle_x, state_out.particle_v, state_out.time])
             return
         self._launch(
-            seq, K.step_semi_implicit, m.particle_count,
+            seq, K.step_semi_implicit, hi - lo,
             [m.particle_mass, m.particle_inv_mass, m.particle_radius, m.force_params,
              m.collider_params, self.guard.params, *sp.kernel_args(),
              state_in.particle_x, state_in.particle_v, f_other, has_other,
-             state_in.particle_alive, state_in.time, float(dt), int(substep), self.flags],
+             state_in.particle_alive, state_in.time, float(dt), int(substep), self.flags, lo],
             [state_out.particle_x, state_out.particle_v, state_out.time])
 
 
