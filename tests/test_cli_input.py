@@ -302,10 +302,13 @@ def test_nul_in_the_scene_name_is_sanitised(tmp_path, capsys):
 @pytest.mark.parametrize("delay", [0.3, 1.0, 2.0, 3.5])
 def test_ctrl_c_during_start_up_exits_130_without_traceback(tmp_path, delay):
     scene = _scene(tmp_path)
+    # a run far longer than the delay (a warm kernel cache ran 400 frames within 3.5 s on
+    # CI), so the Ctrl-C always lands while kinema is starting or simulating
     proc = subprocess.Popen([KINEMA, "run", str(scene), "--out", str(tmp_path / "o"), "--device",
-                             "cpu", "--frames", "400", "--quiet"],
+                             "cpu", "--frames", "1000000", "--quiet", "--no-png"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     time.sleep(delay)
+    assert proc.poll() is None, "the run ended before the Ctrl-C: the test no longer tests it"
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=300)
     assert proc.returncode == 130, err.decode()[-2000:]
