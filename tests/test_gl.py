@@ -9,6 +9,7 @@ same SSAA factor on both sides.
 from __future__ import annotations
 
 import sys
+import warnings
 
 import numpy as np
 import pytest
@@ -331,3 +332,26 @@ def test_stale_drawables_are_released(gl_ctx):
     fr.points[0].name = "renamed"
     r.render(fr)
     assert list(r._point_slots) == ["renamed"]
+
+
+def test_a_gl_error_while_drawing_is_said_not_silent(gl_ctx, monkeypatch):
+    """The driver drops a draw call that errs and sets its error flag; the renderer reads
+    the flag around every frame and warns once per kind (GLErrorWarning; the suite's
+    pytest configuration turns it into an error, so no GL error passes any test)."""
+    from render.gl import GLErrorWarning
+
+    frame = point_frame([])
+    r = GLRenderer(32, 24, ctx=gl_ctx)
+    r.render_linear(frame)  # a clean frame: no warning (the suite makes one an error)
+    plain = GLRenderer._draw_passes
+
+    def erring(self, f):
+        plain(self, f)
+        self.ctx.blend_equation = 0x1234  # not a blend equation: GL_INVALID_ENUM
+
+    monkeypatch.setattr(GLRenderer, "_draw_passes", erring)
+    with pytest.warns(GLErrorWarning, match="GL_INVALID_ENUM"):
+        r.render_linear(frame)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        r.render_linear(frame)  # said once per kind of error

@@ -5,10 +5,12 @@ Reference: a straight antialiased line of width w covers, in any pixel column aw
 its ends, exactly w pixels' worth of area (the capsule's cross-section is w tall), so a
 white line on black sums to w per column in linear colour. The rope here is fully pinned
 (it cannot sag) and seen through an orthographic camera. A one-segment rope checks the
-width in both renderers; a polyline rope checks that its joints add no coverage (exact in
-the software rasterizer; GL's joints measured 6 % over, bounded by the GL test)."""
+width in both renderers; a polyline rope checks that its joints add no coverage (both
+renderers, with and without MSAA)."""
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 import pytest
@@ -74,22 +76,21 @@ def test_rope_line_covers_its_width_in_every_column(tmp_path, gl_ctx, line, widt
         assert np.allclose(sums, width, rtol=0.01), (name, width, sums.round(3))
 
 
-def test_rope_polyline_joints_add_no_coverage_software(tmp_path):
+@pytest.mark.parametrize("antialias", ["", "msaa"])
+def test_rope_polyline_joints_add_no_coverage(tmp_path, gl_ctx, antialias):
+    """Only the segment covering a pixel most is laid over it (software: per pixel; GL: a
+    MAX-coverage pass first), so a joint counts once. GL measured 5.32 px in the two
+    columns at each joint while its MAX pass drew nothing (its two samplers shared unit 0:
+    GL_INVALID_OPERATION, now a GLErrorWarning, which the suite makes an error)."""
     frame = rope_frame(tmp_path, "line_width = 5.0", segments=4)  # joints at pixels 22, 32, 42
-    sums = column_sums(Rasterizer(W, H).draw(frame).resolve_linear())
-    assert np.allclose(sums, 5.0, rtol=0.01), sums.round(3)
-
-
-def test_rope_polyline_joints_gl_within_the_known_overlap(tmp_path, gl_ctx):
-    """GL blends each segment's coverage on its own, so the two ends meeting at a joint
-    are counted twice where they overlap: measured 5.32 px in the two columns at each
-    joint of a straight 5 px polyline (software: 5.00; docs/rasterizer.md). Away from the
-    joints the width is exact; at them the excess stays below 8 %."""
-    frame = rope_frame(tmp_path, "line_width = 5.0", segments=4)
-    frame.points = []  # the beads at the joints are GL points of at least one pixel
-    sums = column_sums(GLRenderer(W, H, ctx=gl_ctx).render_linear(frame))
-    assert np.all(sums >= 5.0 * 0.99) and np.all(sums <= 5.0 * 1.08), sums.round(3)
-    assert np.mean(np.abs(sums - 5.0) <= 0.01) >= 0.6, sums.round(3)  # exact elsewhere
+    frame.points = []  # the beads at the joints are points of at least one pixel
+    if antialias:
+        frame.settings = dataclasses.replace(frame.settings, antialias=antialias)
+    sw = Rasterizer(W, H).draw(frame).resolve_linear()
+    gl = GLRenderer(W, H, ctx=gl_ctx).render_linear(frame)
+    for name, img in (("software", sw), ("gl", gl)):
+        sums = column_sums(img)
+        assert np.allclose(sums, 5.0, rtol=0.01), (name, antialias, sums.round(3))
 
 
 def test_rope_line_width_below_one_pixel_is_refused(tmp_path):

@@ -15,6 +15,12 @@ class GLUnavailable(RuntimeError):
     """No OpenGL 3.3 context could be created; the message names what is missing."""
 
 
+class GLErrorWarning(RuntimeWarning):
+    """The driver reported a GL error while a frame was drawn: a draw call was dropped and
+    the image may lack parts of the frame (a renderer bug; the test suite makes it an
+    error)."""
+
+
 def create_context(*, backend: str | None = None, device_index: int = 0):
     """A standalone moderngl context, OpenGL >= 3.3 core.
 

@@ -21,7 +21,7 @@ from ..camera import camera_matrices
 from ..frame import Frame, Material, MeshDrawable, Reflection, RenderSettings, Shading
 from . import _shaders as S
 from . import _tonemap
-from ._context import GLUnavailable, create_context
+from ._context import GLErrorWarning, GLUnavailable, create_context
 from ._motion import GLMotionBlur, moving_meshes
 from .interop import GeometryBuffer, interop_report
 
@@ -787,6 +787,11 @@ class GLRenderer:
             self._wide_lines_prog = self.ctx.program(vertex_shader=S.WIDE_LINES_VS,
                                                      geometry_shader=S.WIDE_LINES_GS,
                                                      fragment_shader=S.WIDE_LINES_FS)
+            # the two samplers on units of their own: both default to unit 0, and two
+            # sampler types on one unit make every draw GL_INVALID_OPERATION (pass 0 drew
+            # nothing on a renderer's first frame, so every segment won the MAX test)
+            self._set(self._wide_lines_prog, "cov_max", 7)
+            self._set(self._wide_lines_prog, "cov_max_ms", 6)
         prog = self._wide_lines_prog
         if len(slot) < 4 or slot[3] is None or slot[3][1] != slot[2]:
             bufs = slot[0]
@@ -818,7 +823,6 @@ class GLRenderer:
         # 1: the winners' colors "over" by coverage; 2: their depth where coverage >= 1/2
         self.fbo.use()
         cov_tex.use(location=6 if ms else 7)
-        self._set(prog, "cov_max_ms" if ms else "cov_max", 6 if ms else 7)
         self._set(prog, "ms", ms)
         ctx.blend_func = (BLEND_FACTORS["SRC_ALPHA"], BLEND_FACTORS["ONE_MINUS_SRC_ALPHA"],
                           BLEND_FACTORS["ONE"], BLEND_FACTORS["ONE_MINUS_SRC_ALPHA"])
@@ -860,6 +864,18 @@ class GLRenderer:
             self._draw(frame)
 
     def _draw(self, frame: Frame) -> None:
+        """The pipeline (in the current context), with the driver's error flag read around
+        it: a draw call that errs is dropped, so an error is said, never a silent hole."""
+        self.ctx.error  # noqa: B018 (reading clears an error left by other code)
+        self._draw_passes(frame)
+        err = self.ctx.error
+        if err != "GL_NO_ERROR" and err not in self._warned:
+            self._warned.add(err)
+            warnings.warn(f"GL renderer: the driver reported {err} while drawing a frame; "
+                          "parts of the image may be missing (a renderer bug: please "
+                          "report it with the scene)", GLErrorWarning, stacklevel=3)
+
+    def _draw_passes(self, frame: Frame) -> None:
         ctx = self.ctx
         if self._owns_ctx:
             _collect(ctx)  # GL objects Python dropped since the last frame, in this context
