@@ -23,6 +23,7 @@ from render.frame import (
     Material,
     PointSetDrawable,
     Reflection,
+    RenderSettings,
 )
 from render.gl import (
     BLEND_EQUATIONS,
@@ -355,3 +356,22 @@ def test_a_gl_error_while_drawing_is_said_not_silent(gl_ctx, monkeypatch):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         r.render_linear(frame)  # said once per kind of error
+
+
+def test_a_released_renderer_leaves_a_shared_context_clean(gl_ctx):
+    """moderngl re-binds the last bound framebuffer after creating one; a released renderer
+    must not leave its (deleted) framebuffer there, or the next renderer's first target in
+    the context is GL_INVALID_OPERATION (found by the frame error check: test_msaa_particles)."""
+    frame = point_frame([])
+    frame.settings = RenderSettings(antialias="msaa")
+    a = GLRenderer(32, 24, ctx=gl_ctx)
+    a.render_linear(frame)
+    a.release()
+    with gl_ctx:
+        gl_ctx.error  # noqa: B018 (cleared)
+        b = GLRenderer(32, 24, ctx=gl_ctx)
+        assert gl_ctx.error == "GL_NO_ERROR"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert b.render_linear(frame)[..., 3].max() > 0.0
+    b.release()

@@ -1010,6 +1010,12 @@ class GLRenderer:
             if self._motion is not None:
                 self._motion.release()
                 self._motion = None
+            bound = self.ctx.fbo
+            if bound is not None and type(bound.mglo).__name__ == "InvalidObject":
+                # moderngl re-binds its last bound framebuffer after making a new one: a
+                # released one there makes the next renderer's first target in this
+                # context GL_INVALID_OPERATION, so leave the default framebuffer bound
+                self.ctx.detect_framebuffer(0).use()
         if self._owns_ctx:
             self._finalizer()  # releases the context (once)
 
