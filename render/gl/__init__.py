@@ -14,7 +14,6 @@ from .renderer import (
                        vertex_normals,
 )
 
-__all__ = ["GLRenderer", "GLUnavailable", "GLErrorWarning", "create_context", "gl_blend", "BlendState",
-           "BLEND_FACTORS",
-           "BLEND_EQUATIONS", "GeometryBuffer", "interop_report", "INTEROP", "COPY",
-           "vertex_normals"]
+__all__ = ["GLRenderer", "GLUnavailable", "GLErrorWarning", "create_context", "gl_blend",
+           "BlendState", "BLEND_FACTORS", "BLEND_EQUATIONS", "GeometryBuffer",
+           "interop_report", "INTEROP", "COPY", "vertex_normals"]
