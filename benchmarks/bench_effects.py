@@ -10,6 +10,8 @@ effect's cost; 0.5 = twice the frame time):
 * ``msaa`` / ``ssaa 2x2`` / ``tone map filmic``: the same lit scene.
 * ``oit weighted blended``: the lit scene behind 20 000 translucent particles, weighted
   blended OIT vs sorted back-to-front "over".
+* ``msaa translucent particles [oit]``: that scene under msaa (the meshes' samples, and
+  the cloud blended into the 4 samples its spheres cover) vs no antialiasing.
 * ``motion blur particles``: the lit scene with 20 000 flying opaque particles drawn as
   their shutter sweeps (capsules) vs spheres; ``motion blur additive sparks`` /
   ``blended particles``: the same as additive / sorted "over" particles (alpha 0.5),
@@ -98,13 +100,13 @@ def floor_frame(device, anisotropy):
     return Frame(0, 0.0, cam, lights, {"floor": mat}, meshes=[floor], device=dev)
 
 
-def cloud_frame(device, n, *, oit):
+def cloud_frame(device, n, *, oit, antialias="none"):
     """The effects scene behind a cloud of ``n`` translucent unlit particles ("over")."""
     import warp as wp
 
     from render.frame import Material, PointSetDrawable, Shading
 
-    f = effects_frame(device, oit=oit)
+    f = effects_frame(device, oit=oit, antialias=antialias)
     rng = np.random.default_rng(5)
     dev = wp.get_device(device)
     pos = (rng.normal(0.0, 0.5, (n, 3)) + (0.0, 0.8, 0.5)).astype(np.float32)
@@ -261,6 +263,11 @@ def bench_effects(b: Bench) -> None:
         _pair(b, f"oit weighted blended ({rname})", make, cloud_frame(b.device, n, oit=True),
               cloud_frame(b.device, n, oit=False), n=n, resolution=f"{w}x{h}",
               without="sorted over")
+        for oit in (False, True):  # msaa: the cloud blended at the 4 samples it covers
+            _pair(b, f"msaa translucent particles{' oit' if oit else ''} ({rname})", make,
+                  cloud_frame(b.device, n, oit=oit, antialias="msaa"),
+                  cloud_frame(b.device, n, oit=oit), n=n, resolution=f"{w}x{h}",
+                  without="no antialiasing")
         _pair(b, f"motion blur particles ({rname})", make, moving_frame(b.device, n, True),
               moving_frame(b.device, n, False), n=n, resolution=f"{w}x{h}")
         for what, blend in (("additive sparks", ("SRC_ALPHA", "ONE")),

@@ -194,7 +194,7 @@ uniform int premultiplied;  // blended: the fragment leaves as (alpha rgb, alpha
 uniform int src_factor;   // additive Fs: 0 zero, 1 one, 2 alpha, 3 const color, 4 const alpha
 uniform vec4 blend_const;
 uniform int coverage;     // antialias = "msaa": additive x the 4x pattern's coverage;
-                          // opaque: gl_SampleMask of the samples the sphere covers
+                          // opaque, blended, OIT: gl_SampleMask of the samples covered
 layout(location = 0) out vec4 f_color;
 layout(location = 1) out vec4 f_reveal;  // mode 3 only: -log(1 - a), summed
 // GL / Vulkan's standard 4x sample positions from the pixel's top-left corner (y down)
@@ -293,7 +293,9 @@ void main() {
         if (cover <= 0.0) discard;
     }
 #ifdef GL_ARB_sample_shading
-    if (mode == 0 && coverage != 0) {  // the software splat_points' per-sample coverage
+    // opaque (0), blended (1) and OIT (3): the samples the sphere covers (the software
+    // splat_points_msaa / composite_points(coverage)); each covered sample is blended
+    if (mode != 2 && coverage != 0) {
         if (t >= 0.0 && !in_front(o + d * t)) t = -1.0;
         int mask = 0;
         for (int s = 0; s < 4; ++s) {
@@ -307,6 +309,7 @@ void main() {
         }
         if (mask == 0) discard;
         gl_SampleMask[0] = mask;
+        if (blur) cover = sweep_fraction(o, d, v_a, v_b, v_radius);  // at the shaded ray
     }
 #endif
     if (t < 0.0) discard;

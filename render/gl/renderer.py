@@ -406,6 +406,8 @@ class GLRenderer:
             # and additive ones spread over their sweep (_blend.py)
             hs = frame.settings.half_shutter if pts.velocities is not None else 0.0
             self._set(prog, "half_shutter", float(hs))
+            # antialias = "msaa": each impostor covers (or adds to) the samples its sphere does
+            self._set(prog, "coverage", 1 if frame.settings.antialias == "msaa" else 0)
             oit = kind == "blended" and frame.settings.oit and _is_over(blend)
             if oit:  # weighted blended OIT (render/gl/_oit.py): any order, no sort
                 for buf, arr in zip(bufs, srcs, strict=True):
@@ -432,13 +434,10 @@ class GLRenderer:
             if kind == "opaque":
                 self.ctx.disable(_BLEND)  # impostors are opaque, as in software
                 self.fbo.depth_mask = True
-                # antialias = "msaa": the impostor covers the samples its sphere does
-                self._set(prog, "coverage", 1 if frame.settings.antialias == "msaa" else 0)
             else:
                 self.ctx.enable(_BLEND)
                 if kind == "additive":
                     self._set(prog, "src_factor", _additive_src_code(blend))
-                    self._set(prog, "coverage", 1 if frame.settings.antialias == "msaa" else 0)
                     self._set(prog, "blend_const", blend.color)
                     self.ctx.blend_func = (BLEND_FACTORS["ONE"], BLEND_FACTORS["ONE"],
                                            BLEND_FACTORS["ZERO"], BLEND_FACTORS["ONE"])

@@ -32,6 +32,7 @@ from .points import (
     ray_capsule,
     streak,
     streak_bbox,
+    window_depth,
 )
 
 F_ZERO = wp.constant(int(BlendFactor.ZERO))
@@ -527,6 +528,9 @@ def oit_weight(a: float, d: float):
                         1.0e-2, 3.0e3)
 
 
+mat43 = wp.types.matrix(shape=(4, 3), dtype=wp.float32)  # 4 rays' origins or directions
+
+
 @wp.kernel
 def composite_points(
     # Bins:
@@ -552,6 +556,7 @@ def composite_points(
     width: int,
     height: int,
     oit: int,  # 1: weighted blended order-independent "over" instead of the blend equation
+    coverage: int,  # 1 (antialias = "msaa"): blended at the 4 samples of GL's 4x pattern
     # Motion blur: velocities [m/s], whether to use them, half the shutter time [s]
     velocities: wp.array[wp.vec3],
     use_vel: int,
@@ -566,7 +571,14 @@ def composite_points(
 
     ``oit``: the fragments' premultiplied colours are averaged with weights
     :func:`oit_weight` and laid over the sample by the product of their transmittances
-    (1 - a), which needs no order: C = sum(w a c) / sum(w a) (1 - T) + C_dst T."""
+    (1 - a), which needs no order: C = sum(w a c) / sum(w a) (1 - T) + C_dst T.
+
+    ``coverage`` (antialias = "msaa"), as GL's multisampled impostors: each particle is
+    shaded once per pixel (at the pixel centre's hit, else at its first covered sample) and
+    blended into each of the 4 samples its sphere covers, each sample with its own colour,
+    depth and transmittance (all starting from the pixel's); the pixel is their mean (OIT:
+    the weighted sums over the samples, the mean transmittance, as GL's composite pass).
+    The depth left is the nearest written fragment whose sphere the pixel centre meets."""
     tid = wp.tid()
     tile = tid / (PTILE * PTILE)
     local = tid - tile * PTILE * PTILE
@@ -577,49 +589,130 @@ def composite_points(
         return
     zbuf = depth[y, x]
     dst = color[y, x]
-    o, d = pixel_ray(float(x) + 0.5, float(y) + 0.5, float(width), float(height), inv_vp)
+    ns = int(1)  # noqa: UP018 (a typed, mutable Warp local)
+    if coverage != 0:
+        ns = 4
+    dsts = wp.outer(wp.vec4(1.0), dst)  # row s: sample s's colour
+    zs = wp.vec4(zbuf)  # sample s's depth
+    trans = wp.vec4(1.0)  # sample s's transmittance (oit)
+    zc = zbuf  # coverage: the depth left for the later single-sample passes
+    oc, dc = pixel_ray(float(x) + 0.5, float(y) + 0.5, float(width), float(height), inv_vp)
+    so = mat43(0.0)  # coverage: row s, sample s's ray (made once per pixel)
+    sd = mat43(0.0)
+    ospread = float(0.0)  # how far the sample rays' origins and directions stray from the
+    dspread = float(0.0)  # centre's: a bound on their distance from it at any depth
+    if coverage != 0:
+        for s in range(4):
+            q = msaa_sample(s)
+            os, ds = pixel_ray(float(x) + q[0], float(y) + q[1], float(width), float(height),
+                               inv_vp)
+            so[s] = os
+            sd[s] = ds
+            ospread = wp.max(ospread, wp.length(os - oc))
+            dspread = wp.max(dspread, wp.length(ds - dc))
     acc = wp.vec4(0.0)
-    trans = float(1.0)  # noqa: UP018 (a typed, mutable Warp local)
     for k in range(tile_start[tile], tile_end[tile]):
         i = tile_points[k]
         pid = start + i
         c = positions[pid]
+        r = radii[pid]
         ca, cb = streak(c, velocities, pid, use_vel, half_shutter)
-        t = ray_capsule(o, d, ca, cb, radii[pid])
-        if t >= 0.0:
-            p = o + d * t
-            pc = vp * wp.vec4(p[0], p[1], p[2], 1.0)
-            z = 0.5 * pc[2] / pc[3] + 0.5
-            if z >= 0.0 and z < zbuf:
-                n = capsule_normal(p, ca, cb)
-                v = wp.normalize(eye - p)
-                if ortho != 0:
-                    v = -view_dir
-                rgb = shade(lights, p, n, v, colors[pid], material)
-                if material.shading == 3:  # unlit: the particle's color plus emission
-                    rgb = colors[pid] + material.emission
-                a = material.alpha
-                if use_opacity != 0:
-                    a = a * opacity[pid]
-                if use_vel != 0:  # the time average of "over" for the shutter's fraction
-                    a = a * sweep_fraction(o, d, ca, cb, radii[pid])
-                if oit != 0:  # the premultiplied colour either way (see blend_rgba)
-                    rgb = rgb * a
-                    wgt = oit_weight(a, wp.dot(p - eye, view_dir))
+        o = oc
+        d = dc
+        full = False
+        if coverage != 0:
+            # the capsule's bounding sphere against the centre ray, widened by how far a
+            # sample ray can stray there: clear of it, no sample is hit (most of a tile's
+            # particles); well inside a still sphere, all four are (GL tests them all)
+            mc = (ca + cb) * 0.5
+            big = r + 0.5 * wp.length(cb - ca)
+            w = mc - oc
+            tau = wp.dot(w, dc)
+            reach = wp.abs(tau) + big
+            gap = wp.sqrt(wp.max(wp.dot(w, w) - tau * tau, 0.0))
+            margin = (ospread + dspread * reach) * 1.01 + 1.0e-6 * reach
+            if gap - margin > big:
+                continue
+            full = use_vel == 0 and gap + margin < r
+        t = ray_capsule(o, d, ca, cb, r)
+        mask = int(1)  # noqa: UP018 (a typed, mutable Warp local)
+        centre = t >= 0.0
+        if full and centre:  # (off the near plane: every sample's hit is in front too)
+            full = window_depth(o + d * t, vp) > 1.0e-3
+        if full and centre:
+            mask = 15
+        elif coverage != 0:
+            if t >= 0.0 and not sphere_sample_in_front(o, d, t, vp, 2.0):
+                t = -1.0
+                centre = False
+            mask = 0
+            for s in range(4):
+                ts = ray_capsule(so[s], sd[s], ca, cb, r)
+                if ts >= 0.0 and sphere_sample_in_front(so[s], sd[s], ts, vp, 2.0):
+                    if t < 0.0:
+                        o = so[s]
+                        d = sd[s]
+                        t = ts
+                    mask = mask | (1 << s)
+        if t < 0.0 or mask == 0:
+            continue
+        p = o + d * t
+        pc = vp * wp.vec4(p[0], p[1], p[2], 1.0)
+        z = 0.5 * pc[2] / pc[3] + 0.5
+        if z < 0.0:
+            continue
+        passes = int(0)  # noqa: UP018 (a typed, mutable Warp local)
+        for s in range(ns):
+            if (mask >> s) & 1 != 0 and z < zs[s]:
+                passes = passes | (1 << s)
+        if passes == 0:
+            continue
+        n = capsule_normal(p, ca, cb)
+        v = wp.normalize(eye - p)
+        if ortho != 0:
+            v = -view_dir
+        rgb = shade(lights, p, n, v, colors[pid], material)
+        if material.shading == 3:  # unlit: the particle's color plus emission
+            rgb = colors[pid] + material.emission
+        a = material.alpha
+        if use_opacity != 0:
+            a = a * opacity[pid]
+        if use_vel != 0:  # the time average of "over" for the shutter's fraction
+            a = a * sweep_fraction(o, d, ca, cb, r)
+        if oit != 0:  # the premultiplied colour either way (see blend_rgba)
+            rgb = rgb * a
+            wgt = oit_weight(a, wp.dot(p - eye, view_dir))
+            for s in range(ns):
+                if (passes >> s) & 1 != 0:
                     acc = acc + wp.vec4(rgb[0] * wgt, rgb[1] * wgt, rgb[2] * wgt, a * wgt)
-                    trans = trans * (1.0 - wp.min(a, 1.0))
-                    continue
-                if material.premultiplied != 0:
-                    rgb = rgb * a
-                dst = blend_rgba(wp.vec4(rgb[0], rgb[1], rgb[2], a), dst, material)
+                    trans[s] = trans[s] * (1.0 - wp.min(a, 1.0))
+            continue
+        if material.premultiplied != 0:
+            rgb = rgb * a
+        src = wp.vec4(rgb[0], rgb[1], rgb[2], a)
+        for s in range(ns):
+            if (passes >> s) & 1 != 0:
+                dsts[s] = blend_rgba(src, dsts[s], material)
                 if material.depth_write != 0:
-                    zbuf = z
-    if oit != 0 and acc[3] > 0.0:
-        cov = (1.0 - trans) / wp.max(acc[3], 1.0e-20)
-        dst = wp.vec4(acc[0] * cov + dst[0] * trans, acc[1] * cov + dst[1] * trans,
-                      acc[2] * cov + dst[2] * trans, 1.0 - (1.0 - dst[3]) * trans)
-    color[y, x] = dst
-    depth[y, x] = zbuf
+                    zs[s] = z
+        if material.depth_write != 0 and centre and z < zc:
+            zc = z
+    if oit != 0:
+        tm = trans[0]
+        if ns == 4:
+            tm = (trans[0] + trans[1] + trans[2] + trans[3]) * 0.25
+        if acc[3] > 0.0:
+            cov = (1.0 - tm) / wp.max(acc[3], 1.0e-20)
+            dst = wp.vec4(acc[0] * cov + dst[0] * tm, acc[1] * cov + dst[1] * tm,
+                          acc[2] * cov + dst[2] * tm, 1.0 - (1.0 - dst[3]) * tm)
+        color[y, x] = dst
+        return
+    if ns == 1:
+        color[y, x] = dsts[0]
+        depth[y, x] = zs[0]
+        return
+    color[y, x] = (dsts[0] + dsts[1] + dsts[2] + dsts[3]) * 0.25
+    depth[y, x] = zc
 
 
 class BlendedPoints:
@@ -674,9 +767,11 @@ class BlendedPoints:
         return a
 
     def draw(self, fb, pts, material: SurfaceMaterial, *, view, proj, eye, ortho: bool,
-             lights: Lights, oit: bool = False, half_shutter: float = 0.0) -> None:
+             lights: Lights, oit: bool = False, coverage: bool = False,
+             half_shutter: float = 0.0) -> None:
         """Composite ``pts``; ``oit`` (``RenderSettings.oit``) with an "over" material
         (:func:`is_over`): weighted blended order-independent transparency, no depth sort.
+        ``coverage`` (antialias = "msaa"): blended at the 4 samples of GL's pattern.
         ``half_shutter`` > 0 [s] with ``pts.velocities``: motion blur, each particle's
         alpha x the fraction of the shutter its sweep covers the ray (sorted by centre)."""
         n = pts.size
@@ -744,5 +839,5 @@ class BlendedPoints:
             pts.opacity if pts.opacity is not None else dummy_f, 0 if pts.opacity is None else 1,
             int(pts.start), wp.mat44(vp), wp.mat44(inv_vp), 1 if ortho else 0,
             wp.vec3(*np.asarray(eye, np.float32)), wp.vec3(*view_dir), lights, material, w, h,
-            1 if oit else 0, vel, use_vel, float(half_shutter),
+            1 if oit else 0, 1 if coverage else 0, vel, use_vel, float(half_shutter),
         ], outputs=[fb.depth, fb.color], device=dev)

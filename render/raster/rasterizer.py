@@ -155,6 +155,7 @@ class Rasterizer:
                 self._blended_points.draw(fb, pts, mat, view=view, proj=proj,
                                           eye=frame.camera.eye, ortho=ortho, lights=lights,
                                           oit=frame.settings.oit,
+                                          coverage=frame.settings.antialias == "msaa",
                                           half_shutter=frame.settings.half_shutter)
         if additive:
             if getattr(self, "_additive", None) is None:
