@@ -291,6 +291,7 @@ def test_a_dropped_renderer_leaves_the_others_objects_alone():
 
     import render
 
+    gc.collect()  # earlier tests' garbage (a closed PyVista window) freed outside our contexts
     fr = render.load("materials_gallery", device="cpu", frames=0).frame()
     a = GLRenderer(W, H)
     want = a.render(fr)

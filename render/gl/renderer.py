@@ -10,6 +10,9 @@ target. Readback flips GL's bottom-up rows so row 0 is on top.
 
 from __future__ import annotations
 
+import contextlib
+import gc
+import threading
 import warnings
 import weakref
 from dataclasses import dataclass
@@ -21,7 +24,14 @@ from ..camera import camera_matrices
 from ..frame import Frame, Material, MeshDrawable, Reflection, RenderSettings, Shading
 from . import _shaders as S
 from . import _tonemap
-from ._context import GLErrorWarning, GLUnavailable, create_context
+from ._context import (
+    GLContextLost,
+    GLErrorWarning,
+    GLUnavailable,
+    create_context,
+    egl_current_context,
+    egl_handle,
+)
 from ._motion import GLMotionBlur, moving_meshes
 from .interop import GeometryBuffer, interop_report
 
@@ -193,6 +203,12 @@ def _is_over(blend: BlendState) -> bool:
         blend.equation[0] == BLEND_EQUATIONS["add"]
 
 
+# GLRenderer._current pauses the cyclic collector while a renderer's context is current
+_GC_LOCK = threading.Lock()
+_GC_HOLDS = 0
+_GC_WAS_ENABLED = True
+
+
 def _collect(ctx) -> None:
     """``ctx.gc()`` that skips objects released explicitly before Python dropped them:
     moderngl queues their ``InvalidObject`` placeholder, whose missing ``release`` makes
@@ -230,16 +246,18 @@ class GLRenderer:
             raise ValueError("GLRenderer needs width, height, samples >= 1")
         self.width, self.height, self.samples = int(width), int(height), int(samples)
         self.interop = interop
+        self._backend = backend
         self._owns_ctx = ctx is None
         self.ctx = ctx if ctx is not None else create_context(backend=backend)
         if self._owns_ctx:
-            # Dropped GL objects queue on their own context and are freed by _draw with it
-            # current ("auto" deletes them in whatever context is current: object ids
-            # repeat across contexts, so a renderer collected while another one drew
-            # deleted that one's textures and buffers). The context goes with the renderer.
-            self.ctx.gc_mode = "context_gc"
+            # dropped GL objects queue on the context (create_context: "context_gc") and
+            # are freed by each frame with it current; the context goes with the renderer
             self._finalizer = weakref.finalize(self, self.ctx.release)
-        with self.ctx:  # every GL call happens with this renderer's context current
+        # the EGL context's handle (0: not EGL), checked each time the context is entered
+        self._egl_handle = egl_handle(self.ctx)
+        with self._current():  # every GL call happens with this renderer's context current
+            if not self._egl_handle:  # a context moderngl made: the handle it has now
+                self._egl_handle = egl_current_context()
             self._create_targets()
         self._point_slots: dict[str, tuple] = {}
         self._mesh_slots: dict[str, _MeshSlot] = {}
@@ -856,10 +874,60 @@ class GLRenderer:
             self._cov_key = key
         return self._cov_target
 
+    @contextlib.contextmanager
+    def _current(self):
+        """This renderer's context current, with Python's cyclic collector paused.
+
+        A collection inside would run other libraries' GL teardown in our context: a
+        closed PyVista window collected there deleted VTK's buffer names, which are also
+        names of ours (names repeat across contexts), and our next bind failed.
+        """
+        global _GC_HOLDS, _GC_WAS_ENABLED
+        with _GC_LOCK:  # renderers in several threads: the last one out restores it
+            if _GC_HOLDS == 0:
+                _GC_WAS_ENABLED = gc.isenabled()
+                gc.disable()
+            _GC_HOLDS += 1
+        try:
+            for rebuilt in (False, True):
+                with self.ctx:
+                    if rebuilt or self._is_current():
+                        yield
+                        return
+                self._rebuild()  # the context is gone (see _rebuild); a new one draws
+        finally:
+            with _GC_LOCK:
+                _GC_HOLDS -= 1
+                if _GC_HOLDS == 0 and _GC_WAS_ENABLED:
+                    gc.enable()
+
+    def _is_current(self) -> bool:
+        """Whether entering ``self.ctx`` made our context current (not where it's gone)."""
+        return not self._egl_handle or egl_current_context() == self._egl_handle
+
+    def _rebuild(self) -> None:
+        """A new context and every GL object again, for a context that no longer exists.
+
+        Another EGL user in this process can terminate the display our contexts live on
+        (one per device): a VTK/PyVista EGL window does when it opens and when it closes,
+        and every context of ours then fails to become current, so frames came out empty.
+        """
+        if not self._owns_ctx:
+            raise GLContextLost(
+                "the OpenGL context this GLRenderer was given no longer exists (another "
+                "library terminated its EGL display: a PyVista/VTK window opening or closing "
+                "in this process does); make a new context, or let the renderer own one "
+                "(GLRenderer without ctx= rebuilds itself)")
+        args = dict(width=self.width, height=self.height, samples=self.samples,
+                    interop=self.interop, backend=self._backend)
+        self._finalizer.detach()  # its context is gone with the display: nothing to release
+        self.__dict__.clear()  # the old objects only queue on the dead context (context_gc)
+        self.__init__(**args)
+
     # -- frame --------------------------------------------------------------------------
     def draw(self, frame: Frame) -> None:
         """Run the pipeline for ``frame`` into the sample-resolution linear target."""
-        with self.ctx:
+        with self._current():
             self._draw(frame)
 
     def _draw(self, frame: Frame) -> None:
@@ -876,7 +944,7 @@ class GLRenderer:
 
     def _draw_passes(self, frame: Frame) -> None:
         ctx = self.ctx
-        if self._owns_ctx:
+        if ctx.gc_mode == "context_gc":
             _collect(ctx)  # GL objects Python dropped since the last frame, in this context
         self._settings = frame.settings
         # antialias = "msaa": draw into the 4-sample target (render/gl/_aa.py)
@@ -932,7 +1000,7 @@ class GLRenderer:
 
     def resolve(self) -> np.ndarray:
         """Box filter + sRGB into RGBA8 and read back: (H, W, 4) uint8, row 0 on top."""
-        with self.ctx:
+        with self._current():
             return self._resolve()
 
     def _resolve(self) -> np.ndarray:
@@ -954,13 +1022,13 @@ class GLRenderer:
 
     def render(self, frame: Frame) -> np.ndarray:
         """Draw, resolve and copy back: (height, width, 4) uint8 sRGB, row 0 on top."""
-        with self.ctx:  # current for this thread (several renderers, CUDA-GL interop)
+        with self._current():  # current for this thread (several renderers, CUDA-GL interop)
             self._draw(frame)
             return self._resolve()
 
     def render_linear(self, frame: Frame) -> np.ndarray:
         """Linear float RGBA (height, width, 4), box-filtered on the host (tests)."""
-        with self.ctx:
+        with self._current():
             self._draw(frame)
             if self._ms is not None and self.fbo is self._ms.fbo:
                 data = self._ms.linear()
@@ -987,6 +1055,12 @@ class GLRenderer:
         if self._owns_ctx and not self._finalizer.alive:
             return
         with self.ctx:
+            gone = not self._is_current()
+        if gone:  # nothing of ours is left to free (see _rebuild)
+            if self._owns_ctx:
+                self._finalizer.detach()
+            return
+        with self._current():
             for slots in (self._point_slots, self._mesh_slots, self._line_slots):
                 for slot in slots.values():
                     _release_slot(slot)
