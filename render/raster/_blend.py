@@ -23,13 +23,13 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from ._shading import BlendEquation, BlendFactor, Lights, SurfaceMaterial, shade
+from ._shading import BlendEquation, BlendFactor, Lights, SurfaceMaterial
 from .points import (
-    capsule_normal,
     impostor_bbox,
     msaa_sample,
     pixel_ray,
     ray_capsule,
+    shade_hit,
     streak,
     streak_bbox,
     window_depth,
@@ -327,13 +327,7 @@ def splat_points_additive(
                 z = 0.5 * pc[2] / pc[3] + 0.5
                 # with coverage each sample was depth-tested above
                 if coverage != 0 or (z >= 0.0 and z < depth[y, x]):
-                    n = capsule_normal(p, ca, cb)
-                    v = wp.normalize(eye - p)
-                    if ortho != 0:
-                        v = -view_dir
-                    rgb = shade(lights, p, n, v, colors[pid], material)
-                    if material.shading == 3:  # unlit: the particle's color plus emission
-                        rgb = colors[pid] + material.emission
+                    rgb = shade_hit(lights, material, p, ca, cb, colors[pid], eye, ortho, view_dir)
                     for k in range(3):
                         q = wp.clamp(rgb[k] * fs[k], 0.0, 64.0) * cover
                         wp.atomic_add(acc, y, x, k, wp.int64(q * FIXED_SCALE + 0.5))
@@ -667,13 +661,7 @@ def composite_points(
                 passes = passes | (1 << s)
         if passes == 0:
             continue
-        n = capsule_normal(p, ca, cb)
-        v = wp.normalize(eye - p)
-        if ortho != 0:
-            v = -view_dir
-        rgb = shade(lights, p, n, v, colors[pid], material)
-        if material.shading == 3:  # unlit: the particle's color plus emission
-            rgb = colors[pid] + material.emission
+        rgb = shade_hit(lights, material, p, ca, cb, colors[pid], eye, ortho, view_dir)
         a = material.alpha
         if use_opacity != 0:
             a = a * opacity[pid]

@@ -101,6 +101,21 @@ def capsule_normal(p: wp.vec3, a: wp.vec3, b: wp.vec3):
 
 
 @wp.func
+def shade_hit(lights: Lights, material: SurfaceMaterial, p: wp.vec3, ca: wp.vec3, cb: wp.vec3,
+              kd: wp.vec3, eye: wp.vec3, ortho: int, view_dir: wp.vec3):
+    """The colour of a particle (the capsule around ca-cb; a sphere when ca = cb) seen at its
+    surface point p: lit with per-particle colour kd, or kd plus emission when unlit."""
+    n = capsule_normal(p, ca, cb)
+    v = wp.normalize(eye - p)
+    if ortho != 0:
+        v = -view_dir
+    rgb = shade(lights, p, n, v, kd, material)
+    if material.shading == 3:  # unlit: the particle's color plus emission
+        rgb = kd + material.emission
+    return rgb
+
+
+@wp.func
 def streak(c: wp.vec3, velocities: wp.array[wp.vec3], pid: int, use_vel: int,
            half_shutter: float):
     """The ends of a particle's sweep over the shutter: c -+ v half_shutter (c, c without
@@ -247,13 +262,7 @@ def shade_points(
     if t < 0.0:
         t = wp.dot(c - o, d)  # grazing hit lost to rounding: use the closest approach
     p = o + d * t
-    n = capsule_normal(p, ca, cb)
-    v = wp.normalize(eye - p)
-    if ortho != 0:
-        v = -view_dir
-    rgb = shade(lights, p, n, v, colors[pid], material)
-    if material.shading == 3:  # unlit: the particle's color plus emission
-        rgb = colors[pid] + material.emission
+    rgb = shade_hit(lights, material, p, ca, cb, colors[pid], eye, ortho, view_dir)
     color[y, x] = wp.vec4(rgb[0], rgb[1], rgb[2], 1.0)
     depth[y, x] = window_depth(p, vp)
 
@@ -329,13 +338,7 @@ def shade_point_at(pid: int, x: int, y: int, s: int, positions: wp.array[wp.vec3
         if t < 0.0:
             t = wp.dot(c - o, d)  # grazing hit lost to rounding: the closest approach
     p = o + d * t
-    n = capsule_normal(p, ca, cb)
-    v = wp.normalize(eye - p)
-    if ortho != 0:
-        v = -view_dir
-    rgb = shade(lights, p, n, v, colors[pid], material)
-    if material.shading == 3:
-        rgb = colors[pid] + material.emission
+    rgb = shade_hit(lights, material, p, ca, cb, colors[pid], eye, ortho, view_dir)
     return rgb, window_depth(p, vp), hit_centre
 
 
