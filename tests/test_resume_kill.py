@@ -59,9 +59,13 @@ def _wait_for_frames(p: subprocess.Popen, out: Path) -> None:
 
 
 def _usd_files(out: Path) -> list[Path]:
-    """The root layer and its value-clip layers (render/usd/_clips.py)."""
+    """The root layer and its value-clip layers (render/usd/_clips.py), under their final
+    names: a kill mid-export leaves the writer's ``.tmp-*`` file, which is no output (the
+    next run removes it; _assert_same_as checks that none is left)."""
     clips = out / "demo_clips"
-    return [out / "demo.usdc"] + (sorted(clips.iterdir()) if clips.is_dir() else [])
+    return [out / "demo.usdc"] + (sorted(p for p in clips.iterdir()
+                                         if not p.name.startswith(".tmp-"))
+                                  if clips.is_dir() else [])
 
 
 def _flat_usd(out: Path) -> str:
