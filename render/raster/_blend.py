@@ -199,8 +199,7 @@ FIXED_SCALE = wp.constant(16777216.0)  # 2^24 per unit of linear color, int64 ac
 def sphere_sample_in_front(o: wp.vec3, d: wp.vec3, t: float, vp: wp.mat44, dz: float):
     """Whether the hit o + d t lies in the depth range and in front of depth ``dz``."""
     p = o + d * t
-    pc = vp * wp.vec4(p[0], p[1], p[2], 1.0)
-    z = 0.5 * pc[2] / pc[3] + 0.5
+    z = window_depth(p, vp)
     return z >= 0.0 and z < dz
 
 
@@ -323,8 +322,7 @@ def splat_points_additive(
                     t = -1.0
             if t >= 0.0:
                 p = o + d * t
-                pc = vp * wp.vec4(p[0], p[1], p[2], 1.0)
-                z = 0.5 * pc[2] / pc[3] + 0.5
+                z = window_depth(p, vp)
                 # with coverage each sample was depth-tested above
                 if coverage != 0 or (z >= 0.0 and z < depth[y, x]):
                     rgb = shade_hit(lights, material, p, ca, cb, colors[pid], eye, ortho, view_dir)
@@ -651,8 +649,7 @@ def composite_points(
         if t < 0.0 or mask == 0:
             continue
         p = o + d * t
-        pc = vp * wp.vec4(p[0], p[1], p[2], 1.0)
-        z = 0.5 * pc[2] / pc[3] + 0.5
+        z = window_depth(p, vp)
         if z < 0.0:
             continue
         passes = int(0)  # noqa: UP018 (a typed, mutable Warp local)
